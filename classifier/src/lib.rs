@@ -1,0 +1,1 @@
+//! Classifier (in progress).

@@ -1,0 +1,299 @@
+//! iceoryx2 plumbing shared by every process: service names, node creation,
+//! and the publisher/notifier and subscriber/listener pairs, with the one set
+//! of quality-of-service settings all processes of an instance must agree on.
+//!
+//! Every service is `fdi/<instance>/<topic>` (SPEC §1). Each topic is a
+//! publish-subscribe service plus an event service of the same name: the
+//! publisher notifies after each send, so subscribers block on the event and
+//! nobody polls.
+
+use core::fmt;
+use core::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+
+/// The default instance name (SPEC §1).
+pub const DEFAULT_INSTANCE: &str = "motor0";
+
+/// Samples a subscriber can hold before the publisher discards (real time)
+/// or waits (lossless): 256 frames, 5.1 s at 20 ms.
+pub const SUBSCRIBER_BUFFER: usize = 256;
+
+/// The topics of one instance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    /// Valid frames from acquisition.
+    Frames,
+    /// Estimates from the estimator.
+    Estimates,
+    /// Diagnoses from the classifier.
+    Diagnosis,
+    /// Link health from acquisition.
+    Link,
+    /// Ground truth from board-sim.
+    Truth,
+}
+
+impl Topic {
+    /// The last path element of the service name.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Frames => "frames",
+            Self::Estimates => "estimates",
+            Self::Diagnosis => "diagnosis",
+            Self::Link => "link",
+            Self::Truth => "truth",
+        }
+    }
+}
+
+/// `fdi/<instance>/<topic>`.
+pub fn service_name(instance: &str, topic: Topic) -> String {
+    format!("fdi/{instance}/{}", topic.as_str())
+}
+
+/// Checks an instance name: 1–64 characters of `A–Z a–z 0–9 _ -`.
+pub fn validate_instance(instance: &str) -> Result<(), IpcError> {
+    let ok = !instance.is_empty()
+        && instance.len() <= 64
+        && instance.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(IpcError::new(format!(
+            "instance name {instance:?} must be 1–64 characters of A–Z, a–z, 0–9, '_' or '-'"
+        )))
+    }
+}
+
+/// How a publisher treats a subscriber whose buffer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Delivery {
+    /// Discard the sample for that subscriber and go on: the publisher never
+    /// blocks on a slow or dead subscriber; the loss shows as a sequence gap.
+    #[default]
+    RealTime,
+    /// Wait until the subscriber has room (back-pressure): nothing is lost.
+    /// For `--fast` runs.
+    Lossless,
+}
+
+/// An iceoryx2 failure, with what was being done.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcError(String);
+
+impl IpcError {
+    fn new(msg: String) -> Self {
+        Self(msg)
+    }
+}
+
+impl fmt::Display for IpcError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for IpcError {}
+
+fn err(what: &str, name: &str, e: impl fmt::Debug) -> IpcError {
+    IpcError::new(format!(
+        "iceoryx2: {what} '{name}' failed ({e:?}); check /dev/shm and /tmp/iceoryx2 are writable and that every process runs the same build"
+    ))
+}
+
+/// A node named `name` with iceoryx2's built-in defaults (no config file is
+/// looked up, so none is warned about) and iceoryx2's own signal handling
+/// off: [`crate::shutdown`] handles SIGINT / SIGTERM.
+pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    let node_name: NodeName = name.try_into().map_err(|e| err("node name", name, e))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&Config::default())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| err("create node", name, e))
+}
+
+fn names(instance: &str, topic: Topic) -> Result<(String, ServiceName), IpcError> {
+    validate_instance(instance)?;
+    let name = service_name(instance, topic);
+    let service: ServiceName = name.as_str().try_into().map_err(|e| err("service name", &name, e))?;
+    Ok((name, service))
+}
+
+fn event_service(
+    node: &Node<ipc::Service>,
+    name: &str,
+    service: &ServiceName,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    node.service_builder(service)
+        .event()
+        .max_listeners(8)
+        .max_notifiers(4)
+        .open_or_create()
+        .map_err(|e| err("open event service", name, e))
+}
+
+fn pubsub_service<T: core::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    service: &ServiceName,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
+{
+    node.service_builder(service)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(false)
+        .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+        .history_size(0)
+        .max_subscribers(8)
+        .max_publishers(2)
+        .open_or_create()
+        .map_err(|e| err("open publish-subscribe service", name, e))
+}
+
+/// The sending end of a topic: publish, then wake the listeners.
+#[derive(Debug)]
+pub struct Outlet<T: core::fmt::Debug + ZeroCopySend + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    name: String,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + 'static> Outlet<T> {
+    /// Opens (or creates) `fdi/<instance>/<topic>` for sending.
+    pub fn open(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        topic: Topic,
+        delivery: Delivery,
+    ) -> Result<Self, IpcError> {
+        let (name, service) = names(instance, topic)?;
+        let strategy = match delivery {
+            Delivery::RealTime => BackpressureStrategy::DiscardData,
+            Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
+        };
+        let publisher = pubsub_service::<T>(node, &name, &service)?
+            .publisher_builder()
+            .backpressure_strategy(strategy)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| err("create publisher", &name, e))?;
+        let notifier = event_service(node, &name, &service)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| err("create notifier", &name, e))?;
+        Ok(Self { publisher, notifier, name })
+    }
+
+    /// Writes `value` into a loaned sample, sends it and notifies. Returns
+    /// how many subscribers received it.
+    pub fn send(&self, value: T) -> Result<usize, IpcError> {
+        let sample = self.publisher.loan_uninit().map_err(|e| err("loan on", &self.name, e))?;
+        let sample = sample.write_payload(value);
+        let delivered = sample.send().map_err(|e| err("send on", &self.name, e))?;
+        self.notifier.notify().map_err(|e| err("notify on", &self.name, e))?;
+        Ok(delivered)
+    }
+
+    /// The service name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+}
+
+/// The receiving end of a topic: a subscriber and the listener to block on.
+#[derive(Debug)]
+pub struct Inlet<T: core::fmt::Debug + ZeroCopySend + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    name: String,
+}
+
+impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
+    /// Opens (or creates) `fdi/<instance>/<topic>` for receiving.
+    pub fn open(node: &Node<ipc::Service>, instance: &str, topic: Topic) -> Result<Self, IpcError> {
+        let (name, service) = names(instance, topic)?;
+        let subscriber = pubsub_service::<T>(node, &name, &service)?
+            .subscriber_builder()
+            .buffer_size(SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(|e| err("create subscriber", &name, e))?;
+        let listener = event_service(node, &name, &service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err("create listener", &name, e))?;
+        Ok(Self { subscriber, listener, name })
+    }
+
+    /// The listener, for attaching to a [`WaitSet`].
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Takes the next sample, if any.
+    pub fn receive(&self) -> Result<Option<Sample<ipc::Service, T, ()>>, IpcError> {
+        self.subscriber.receive().map_err(|e| err("receive on", &self.name, e))
+    }
+
+    /// Consumes pending event notifications without blocking.
+    pub fn drain_events(&self) -> Result<(), IpcError> {
+        self.listener.try_wait(|_| {}).map_err(|e| err("read events on", &self.name, e))?;
+        Ok(())
+    }
+
+    /// Blocks until a notification arrives or `timeout` passes, then
+    /// consumes all pending ones. Returns whether one arrived.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let mut got = false;
+        self.listener
+            .timed_wait(|_| got = true, timeout)
+            .map_err(|e| err("wait on", &self.name, e))?;
+        if got {
+            self.drain_events()?;
+        }
+        Ok(got)
+    }
+
+    /// The service name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::Frame;
+
+    #[test]
+    fn rejects_bad_instance_names() {
+        assert!(validate_instance("motor0").is_ok());
+        assert!(validate_instance("").is_err());
+        assert!(validate_instance("a/b").is_err());
+    }
+
+    #[test]
+    fn outlet_wakes_inlet_and_delivers_in_order() {
+        let instance = format!("unit-ipc-{}", std::process::id());
+        let node = node("ipc-test").unwrap();
+        let inlet = Inlet::<Frame>::open(&node, &instance, Topic::Frames).unwrap();
+        let outlet = Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::Lossless).unwrap();
+        for seq in 0..10 {
+            let delivered = outlet.send(Frame { seq, ..Frame::default() }).unwrap();
+            assert_eq!(delivered, 1);
+        }
+        assert!(inlet.wait(Duration::from_secs(5)).unwrap());
+        let mut got = Vec::new();
+        while let Some(s) = inlet.receive().unwrap() {
+            got.push(s.seq);
+        }
+        assert_eq!(got, (0..10).collect::<Vec<_>>());
+        assert_eq!(outlet.name(), format!("fdi/{instance}/frames"));
+    }
+}

@@ -1,0 +1,41 @@
+//! What every FDI process shares, and the only crate they all depend on.
+//!
+//! ```text
+//! board ──RS-485──▶ acquisition ──Frame──▶ estimator ──Estimate──▶ classifier ──Diagnosis──▶
+//! ```
+//!
+//! - [`protocol`]: wire protocol v1 (SPEC §2): [`Command`], [`RawFrame`], the
+//!   streaming [`FrameDecoder`].
+//! - [`scaling`]: raw codes ↔ physical units ([`Scaling`]).
+//! - [`messages`]: the iceoryx2 message types ([`Frame`], [`Estimate`],
+//!   [`Diagnosis`], [`LinkHealth`], [`Truth`]) with their [`Stamps`].
+//! - [`ipc`]: service names `fdi/<instance>/…` and the [`Outlet`] / [`Inlet`]
+//!   pairs every process publishes and subscribes with.
+//! - [`clock`]: CLOCK_MONOTONIC in ns and absolute-time sleeps.
+//! - [`shutdown`]: SIGINT / SIGTERM as a flag.
+//! - [`config`]: the one TOML config file, a table per process.
+//! - [`realtime`]: core pinning, SCHED_FIFO, mlockall ([`Realtime`]).
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod config;
+pub mod ipc;
+pub mod messages;
+pub mod protocol;
+pub mod realtime;
+pub mod scaling;
+pub mod shutdown;
+
+pub use clock::{monotonic_ns, sleep_until_ns};
+pub use config::{ConfigError, ConfigFile};
+pub use realtime::Realtime;
+pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, service_name};
+pub use messages::{
+    CLASS_NONE, CLASS_UNKNOWN, Diagnosis, Estimate, EstimatorCounters, Frame, LinkHealth,
+    MAX_CLASSES, RawCodes, Stamps, Truth, link_fault,
+};
+pub use protocol::{
+    BAUD, COMMAND_LEN, Command, CommandDecodeError, CommandKind, DecodeStats, FRAME_LEN,
+    FRAME_WIRE_TIME, FrameDecodeError, FrameDecoder, RawFrame,
+};
+pub use scaling::{Sample, Scaling, ScalingError};

@@ -1,0 +1,251 @@
+//! The iceoryx2 message types: plain `#[repr(C)]` data with no heap and a
+//! fixed `#[type_name]`, so separate binaries agree on them byte for byte.
+//!
+//! Data flow: [`Frame`] (acquisition) → [`Estimate`] (estimator) →
+//! [`Diagnosis`] (classifier); [`LinkHealth`] from acquisition once a second;
+//! [`Truth`] from board-sim only, for tests and benchmarks. Each message
+//! carries the [`Stamps`] of every stage it has passed (SPEC §6).
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::protocol::FRAME_LEN;
+
+/// Most fault classes a model may have (the paper's has 5).
+pub const MAX_CLASSES: usize = 8;
+
+/// [`Diagnosis::reported_class`] when the nearest class is too far away.
+pub const CLASS_UNKNOWN: i32 = -1;
+
+/// [`Diagnosis::reported_class`] before any class has held long enough.
+pub const CLASS_NONE: i32 = -2;
+
+/// CLOCK_MONOTONIC instants in ns at each stage a message has passed; 0
+/// where it has not (yet). Every process on a machine reads the same clock.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("fdi::v1::Stamps")]
+pub struct Stamps {
+    /// When the board sampled: last byte received − frame wire time, or
+    /// (board-sim) the truth channel's instant.
+    pub sample_ns: u64,
+    /// First byte of the frame read from the port.
+    pub first_byte_ns: u64,
+    /// Last byte of the frame read from the port.
+    pub last_byte_ns: u64,
+    /// Frame published by acquisition.
+    pub frame_published_ns: u64,
+    /// Estimate published by the estimator.
+    pub estimate_published_ns: u64,
+    /// Diagnosis published by the classifier.
+    pub diagnosis_published_ns: u64,
+}
+
+/// A frame's raw codes as they came off the wire (paper Table 1).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("fdi::v1::RawCodes")]
+pub struct RawCodes {
+    /// Phase 1 current code.
+    pub ph1: u16,
+    /// Phase 2 current code.
+    pub ph2: u16,
+    /// Bridge current code.
+    pub ib: u16,
+    /// PWM byte.
+    pub pwm: u8,
+    /// Speed byte.
+    pub rpm: u8,
+}
+
+impl From<crate::protocol::RawFrame> for RawCodes {
+    fn from(f: crate::protocol::RawFrame) -> Self {
+        Self { ph1: f.ph1, ph2: f.ph2, ib: f.ib, pwm: f.pwm, rpm: f.rpm }
+    }
+}
+
+impl From<RawCodes> for crate::protocol::RawFrame {
+    fn from(c: RawCodes) -> Self {
+        Self { ph1: c.ph1, ph2: c.ph2, ib: c.ib, pwm: c.pwm, rpm: c.rpm }
+    }
+}
+
+/// One valid data frame, decoded and stamped: `fdi/<instance>/frames`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("fdi::v1::Frame")]
+pub struct Frame {
+    /// Acquisition's count of valid frames, from 0; a gap downstream is a lost frame.
+    pub seq: u64,
+    /// Stages passed.
+    pub stamps: Stamps,
+    /// Codes as received.
+    pub raw: RawCodes,
+    /// Phase 1 current [A].
+    pub ph1_a: f64,
+    /// Phase 2 current [A].
+    pub ph2_a: f64,
+    /// Bridge current i_b [A].
+    pub ib_a: f64,
+    /// PWM duty, 0–1.
+    pub pwm: f64,
+    /// Rotor speed [rpm].
+    pub rpm: f64,
+}
+
+/// The estimator's counters, cumulative since it started.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("fdi::v1::EstimatorCounters")]
+pub struct EstimatorCounters {
+    /// Frames received.
+    pub frames: u64,
+    /// RLS updates made.
+    pub updates: u64,
+    /// Frames skipped for pwm under the minimum (SPEC §3).
+    pub skipped_low_pwm: u64,
+    /// Frames whose update was withheld for too little excitation.
+    pub skipped_low_excitation: u64,
+    /// Frames missing by sequence-number gaps.
+    pub lost_frames: u64,
+    /// Periods in which no frame arrived by its deadline.
+    pub deadline_misses: u64,
+    /// Times P was reset to P0 (command or guard).
+    pub covariance_resets: u64,
+    /// Times P's trace was clamped to its bound.
+    pub trace_clamps: u64,
+}
+
+/// One RLS estimate per frame: `fdi/<instance>/estimates`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("fdi::v1::Estimate")]
+pub struct Estimate {
+    /// The frame's sequence number.
+    pub seq: u64,
+    /// The frame's stamps plus `estimate_published_ns`.
+    pub stamps: Stamps,
+    /// R̂ [Ω] (θ₁, paper eq. 2).
+    pub r_ohm: f64,
+    /// K̂_E [V/rpm] (θ₂).
+    pub ke_v_per_rpm: f64,
+    /// Diagonal of the covariance P.
+    pub p_diag: [f64; 2],
+    /// A-priori prediction error y − φᵀθ̂ [V] (eq. 16's bracket).
+    pub prediction_error_v: f64,
+    /// Excitation measure of the regressors (larger: better conditioned).
+    pub excitation: f64,
+    /// 1 if this frame updated θ̂, 0 if it was skipped.
+    pub updated: u8,
+    /// Padding, always 0.
+    pub _pad: [u8; 7],
+    /// Counters so far.
+    pub counters: EstimatorCounters,
+}
+
+/// One diagnosis per estimate: `fdi/<instance>/diagnosis`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("fdi::v1::Diagnosis")]
+pub struct Diagnosis {
+    /// The frame's sequence number.
+    pub seq: u64,
+    /// The estimate's stamps plus `diagnosis_published_ns`.
+    pub stamps: Stamps,
+    /// R̂ classified [Ω].
+    pub r_ohm: f64,
+    /// K̂_E [V/rpm].
+    pub ke_v_per_rpm: f64,
+    /// Classes in use in the arrays below.
+    pub n_classes: u32,
+    /// Class after hysteresis: 0.., [`CLASS_UNKNOWN`] or [`CLASS_NONE`].
+    pub reported_class: i32,
+    /// Most probable class of this estimate alone, or [`CLASS_UNKNOWN`].
+    pub instant_class: i32,
+    /// Padding, always 0.
+    pub _pad: u32,
+    /// Posterior P(ωᵢ | x), paper eq. 20.
+    pub posteriors: [f64; MAX_CLASSES],
+    /// Squared Mahalanobis distance r² to each class mean.
+    pub mahalanobis2: [f64; MAX_CLASSES],
+}
+
+/// Link health, once a second: `fdi/<instance>/link`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("fdi::v1::LinkHealth")]
+pub struct LinkHealth {
+    /// Report number, from 0.
+    pub seq: u64,
+    /// When this report was made.
+    pub t_ns: u64,
+    /// Valid frames decoded.
+    pub frames_good: u64,
+    /// Bytes read from the port.
+    pub bytes: u64,
+    /// Bytes dropped looking for SOT.
+    pub bad_sot: u64,
+    /// Candidates without EOT.
+    pub bad_eot: u64,
+    /// Candidates with a bad checksum.
+    pub bad_checksum: u64,
+    /// Candidates with a code above 1023.
+    pub bad_range: u64,
+    /// Frame slots that passed without a frame.
+    pub deadline_misses: u64,
+    /// Request commands re-sent after misses.
+    pub rerequests: u64,
+    /// Times the port was reopened.
+    pub reopens: u64,
+    /// Frames not published because no subscriber had room (real-time mode).
+    pub publish_drops: u64,
+    /// 1 while the port is open and frames arrive.
+    pub connected: u8,
+    /// Padding, always 0.
+    pub _pad: [u8; 7],
+}
+
+/// What board-sim's link did to a frame ([`Truth::link_fault`] bits).
+pub mod link_fault {
+    /// At least one bit was flipped.
+    pub const BIT_ERROR: u32 = 1 << 0;
+    /// At least one byte was dropped.
+    pub const DROPPED_BYTE: u32 = 1 << 1;
+    /// At least one byte was inserted.
+    pub const INSERTED_BYTE: u32 = 1 << 2;
+    /// The frame was not sent (silence).
+    pub const SILENCE: u32 = 1 << 3;
+    /// The frame was not sent (disconnected).
+    pub const DISCONNECT: u32 = 1 << 4;
+}
+
+/// Ground truth of one board frame (board-sim only): `fdi/<instance>/truth`.
+/// The pipeline never reads it; tests and the latency benchmark do.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("fdi::v1::Truth")]
+pub struct Truth {
+    /// Board frame index k, from 0 at the request.
+    pub seq: u64,
+    /// Sample instant t_k on CLOCK_MONOTONIC [ns].
+    pub sample_ns: u64,
+    /// Motor time of the sample [s].
+    pub motor_time_s: f64,
+    /// True fault class.
+    pub class: u32,
+    /// [`link_fault`] bits: what the link did to this frame.
+    pub link_fault: u32,
+    /// True R of the equivalent DC model, winding and fault resistance [Ω].
+    pub r_ohm: f64,
+    /// True K_E [V/rpm].
+    pub ke_v_per_rpm: f64,
+    /// Winding temperature [°C].
+    pub winding_c: f64,
+    /// True supply voltage [V] (the estimator assumes the configured one).
+    pub supply_v: f64,
+    /// Load torque [N·m].
+    pub load_nm: f64,
+    /// The frame's bytes as the board built them, before any link fault.
+    pub frame: [u8; FRAME_LEN],
+    /// Padding, always 0.
+    pub _pad: [u8; 5],
+}
