@@ -1,1 +1,10 @@
-//! x
+//! The serial side of the FDI-master, and the board it talks to.
+//!
+//! ```text
+//! board-sim ──pty / RS-485──▶ acquisition ──fdi/<instance>/frames──▶ estimator
+//! ```
+//!
+//! - [`sim`]: board-sim, the simulated smart network board and motor.
+#![warn(missing_docs)]
+
+pub mod sim;

@@ -1,0 +1,287 @@
+//! The `[classifier]` table of the config file, the command-line overrides,
+//! and the [`Settings`] a run uses.
+//!
+//! ```toml
+//! [classifier]
+//! model = "paper"              # or a model file, relative to the config file
+//! unknown_probability = 0.999  # χ² quantile p for the unknown bound
+//! # unknown_mahalanobis2 = 12.0  # or an explicit bound on r²
+//! hold_estimates = 50          # consecutive estimates before a class is reported
+//! log = "diagnosis.csv"        # diagnosis log, relative to the config file; none by default
+//! screen = "auto"              # auto | tui | plain | off
+//! lossless = false             # publish diagnoses with back-pressure (fast test runs)
+//! chart_span_s = 600           # dashboard chart span [s]
+//!
+//! [classifier.realtime]        # shared::Realtime
+//! cpu = 1
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use shared::{Delivery, Realtime};
+
+use crate::error::ModelError;
+use crate::hysteresis::DEFAULT_HOLD;
+use crate::model::Model;
+
+/// Where the classifier shows what it does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScreenMode {
+    /// The dashboard if stdout is a terminal, else plain lines. The default.
+    #[default]
+    Auto,
+    /// The ratatui dashboard.
+    Tui,
+    /// One plain line a second on stdout.
+    Plain,
+    /// Nothing on stdout.
+    Off,
+}
+
+impl ScreenMode {
+    /// Auto resolved against whether stdout is a terminal.
+    pub fn resolve(self) -> Self {
+        match self {
+            Self::Auto => {
+                if std::io::IsTerminal::is_terminal(&std::io::stdout()) {
+                    Self::Tui
+                } else {
+                    Self::Plain
+                }
+            }
+            other => other,
+        }
+    }
+}
+
+/// The `[classifier]` table. Every key is optional.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClassifierConfig {
+    /// `paper` (the built-in Table 4 model) or a model file. By default, `paper`.
+    pub model: String,
+    /// p of the χ² quantile that bounds the squared Mahalanobis distance to
+    /// the nearest class; past it the estimate is "unknown". In (0, 1]; 1
+    /// never says unknown. By default, 0.999 (10.828 for d = 1, 13.816 for d = 2).
+    pub unknown_probability: f64,
+    /// An explicit bound on r² instead of the χ² quantile. By default, none.
+    pub unknown_mahalanobis2: Option<f64>,
+    /// Consecutive estimates a new class (or unknown) must hold before it is
+    /// reported. By default, 50 (1 s at 20 ms).
+    pub hold_estimates: u32,
+    /// The diagnosis log file. By default, none.
+    pub log: Option<PathBuf>,
+    /// Screen mode. By default, auto.
+    pub screen: ScreenMode,
+    /// Publish diagnoses losslessly (back-pressure), for fast runs. By default, false.
+    pub lossless: bool,
+    /// Span of the dashboard's R̂ and K̂_E charts [s]. By default, 600.
+    pub chart_span_s: u32,
+    /// Core pinning, SCHED_FIFO, mlockall. By default, none.
+    pub realtime: Realtime,
+}
+
+impl Default for ClassifierConfig {
+    fn default() -> Self {
+        Self {
+            model: "paper".to_owned(),
+            unknown_probability: 0.999,
+            unknown_mahalanobis2: None,
+            hold_estimates: DEFAULT_HOLD,
+            log: None,
+            screen: ScreenMode::Auto,
+            lossless: false,
+            chart_span_s: 600,
+            realtime: Realtime::default(),
+        }
+    }
+}
+
+/// Command-line values that override the config file (`None`: keep it).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    /// `--model`.
+    pub model: Option<String>,
+    /// `--log`.
+    pub log: Option<PathBuf>,
+    /// `--lossless` (only turns it on).
+    pub lossless: bool,
+    /// `--screen`.
+    pub screen: Option<ScreenMode>,
+    /// `--hold`.
+    pub hold: Option<u32>,
+    /// `--unknown-p`.
+    pub unknown_probability: Option<f64>,
+}
+
+/// A setting that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum SettingsError {
+    /// The model cannot be loaded.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// A value out of range.
+    #[error("{key} = {value}: {message}")]
+    Value {
+        /// The config key / flag.
+        key: &'static str,
+        /// The value given.
+        value: String,
+        /// What is allowed.
+        message: &'static str,
+    },
+}
+
+/// Everything one run of the classifier process uses.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// `fdi/<instance>/…`.
+    pub instance: String,
+    /// The model.
+    pub model: Model,
+    /// Bound on the nearest class's r².
+    pub unknown_bound: f64,
+    /// Hysteresis hold in estimates.
+    pub hold: u32,
+    /// Diagnosis log.
+    pub log: Option<PathBuf>,
+    /// How diagnoses are published.
+    pub delivery: Delivery,
+    /// Screen, already resolved (never [`ScreenMode::Auto`]).
+    pub screen: ScreenMode,
+    /// Chart span [s].
+    pub chart_span_s: u32,
+    /// Real-time wishes.
+    pub realtime: Realtime,
+}
+
+impl Settings {
+    /// Merges `config` and `overrides` and loads the model. Relative paths in
+    /// the config file are taken relative to `config_dir`; those on the
+    /// command line relative to the working directory.
+    pub fn resolve(
+        instance: &str,
+        config: &ClassifierConfig,
+        config_dir: Option<&Path>,
+        overrides: &Overrides,
+    ) -> Result<Self, SettingsError> {
+        let rel = |p: &Path| match config_dir {
+            Some(dir) if p.is_relative() => dir.join(p),
+            _ => p.to_owned(),
+        };
+        let model = match &overrides.model {
+            Some(m) => Model::open(m)?,
+            None if config.model == "paper" => Model::paper(),
+            None => Model::load(&rel(Path::new(&config.model)))?,
+        };
+        let p = overrides.unknown_probability.unwrap_or(config.unknown_probability);
+        if !(p > 0.0 && p <= 1.0) {
+            return Err(SettingsError::Value {
+                key: "unknown_probability",
+                value: p.to_string(),
+                message: "must be in (0, 1], e.g. 0.999",
+            });
+        }
+        let unknown_bound = match (overrides.unknown_probability, config.unknown_mahalanobis2) {
+            (None, Some(b)) => {
+                if b.is_nan() || b <= 0.0 {
+                    return Err(SettingsError::Value {
+                        key: "unknown_mahalanobis2",
+                        value: b.to_string(),
+                        message: "must be a positive squared distance (or inf)",
+                    });
+                }
+                b
+            }
+            _ => model.chi2_bound(p),
+        };
+        let hold = overrides.hold.unwrap_or(config.hold_estimates);
+        if hold == 0 {
+            return Err(SettingsError::Value {
+                key: "hold_estimates",
+                value: "0".to_owned(),
+                message: "must be at least 1 (1: report every estimate's own class)",
+            });
+        }
+        Ok(Self {
+            instance: instance.to_owned(),
+            model,
+            unknown_bound,
+            hold,
+            log: overrides.log.clone().or_else(|| config.log.as_deref().map(rel)),
+            delivery: if overrides.lossless || config.lossless {
+                Delivery::Lossless
+            } else {
+                Delivery::RealTime
+            },
+            screen: overrides.screen.unwrap_or(config.screen).resolve(),
+            chart_span_s: config.chart_span_s.max(10),
+            realtime: config.realtime,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_paper_model_and_chi2_bound() {
+        let sut = Settings::resolve("m", &ClassifierConfig::default(), None, &Overrides::default())
+            .unwrap();
+        assert_eq!(sut.model.name(), "paper");
+        assert!((sut.unknown_bound - 10.828).abs() < 1e-3);
+        assert_eq!(sut.hold, 50);
+        assert_eq!(sut.delivery, Delivery::RealTime);
+    }
+
+    #[test]
+    fn flags_override_config_and_paths_are_relative_to_it() {
+        let cfg = shared::ConfigFile::parse(
+            Path::new("/etc/fdi/x.toml"),
+            "[classifier]\nhold_estimates = 7\nlog = \"d.csv\"\nscreen = \"off\"\nunknown_mahalanobis2 = 20.0\n[classifier.realtime]\ncpu = 0\n",
+        )
+        .unwrap();
+        let table: ClassifierConfig = cfg.table("classifier").unwrap();
+        let sut =
+            Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &Overrides::default()).unwrap();
+        assert_eq!(sut.hold, 7);
+        assert_eq!(sut.log.as_deref(), Some(Path::new("/etc/fdi/d.csv")));
+        assert_eq!(sut.screen, ScreenMode::Off);
+        assert_eq!(sut.unknown_bound, 20.0);
+        assert_eq!(sut.realtime.cpu, Some(0));
+        let o = Overrides {
+            hold: Some(3),
+            log: Some("here.csv".into()),
+            lossless: true,
+            screen: Some(ScreenMode::Plain),
+            unknown_probability: Some(0.99),
+            ..Overrides::default()
+        };
+        let sut = Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &o).unwrap();
+        assert_eq!(sut.hold, 3);
+        assert_eq!(sut.log.as_deref(), Some(Path::new("here.csv")));
+        assert_eq!(sut.delivery, Delivery::Lossless);
+        assert_eq!(sut.screen, ScreenMode::Plain);
+        assert!((sut.unknown_bound - 6.635).abs() < 1e-3);
+    }
+
+    #[test]
+    fn unknown_key_is_an_error() {
+        let cfg =
+            shared::ConfigFile::parse(Path::new("x.toml"), "[classifier]\nhold = 3\n").unwrap();
+        let e = cfg.table::<ClassifierConfig>("classifier").unwrap_err().to_string();
+        assert!(e.contains("hold"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_errors() {
+        let cfg = ClassifierConfig { hold_estimates: 0, ..ClassifierConfig::default() };
+        assert!(Settings::resolve("m", &cfg, None, &Overrides::default()).is_err());
+        let o = Overrides { unknown_probability: Some(1.5), ..Overrides::default() };
+        let e = Settings::resolve("m", &ClassifierConfig::default(), None, &o).unwrap_err();
+        assert!(e.to_string().starts_with("unknown_probability = 1.5"), "{e}");
+    }
+}

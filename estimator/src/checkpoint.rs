@@ -1,0 +1,443 @@
+//! θ̂, P and the excitation window on disk, so that a restarted estimator
+//! resumes instead of spending the paper's 200 s converging again.
+//!
+//! [`Checkpoint`] is a short text file, one `key values…` line each, ending
+//! in an FNV-1a 64 checksum of everything before that line:
+//!
+//! ```text
+//! fdi-estimator-checkpoint v1
+//! params 2
+//! forgetting_factor 9.999e-1
+//! lifetime_updates 123456
+//! last_seq 123999
+//! theta 2.1819e0 4.0123e-2
+//! p 1.2e-5 -3.4e-8 -3.4e-8 5.6e-10
+//! window 4.1e3 9.9e5 9.9e5 2.4e8
+//! fnv1a64 8c3f0a1b2c3d4e5f
+//! ```
+//!
+//! Numbers are Rust's shortest round-trip `{:e}` form, matrices row-major,
+//! `last_seq` is `none` before the first frame. [`Checkpoint::save`] writes
+//! a temporary file beside the target, fsyncs it, renames it over the
+//! target and fsyncs the directory, so a crash at any instant leaves either
+//! the old or the new complete file; [`Checkpoint::load`] checks the
+//! checksum and every value, so a damaged file is refused, never half used.
+//!
+//! [`CheckpointWriter`] does the writing on its own thread, off the frame
+//! loop (fsync can take milliseconds).
+
+use std::fmt::Write as _;
+use std::fs::{self, File};
+use std::io::{self, Write as _};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Condvar, Mutex, PoisonError};
+use std::thread::JoinHandle;
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::rls::RlsState;
+
+const MAGIC: &str = "fdi-estimator-checkpoint v1";
+
+/// A checkpoint that cannot be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// A file operation failed.
+    #[error("checkpoint {path}: cannot {op} ({source}); check the directory exists and is writable")]
+    Io {
+        /// The file (or its temporary or directory).
+        path: PathBuf,
+        /// What was being done.
+        op: &'static str,
+        /// Why.
+        source: io::Error,
+    },
+    /// The file is not a valid checkpoint.
+    #[error("checkpoint {path}: {reason}; delete it to start fresh")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// What a restarted estimator resumes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Checkpoint<const N: usize> {
+    /// λ the state was made with (a different λ now is allowed, and logged).
+    pub forgetting_factor: f64,
+    /// Sequence number of the last frame before the checkpoint.
+    pub last_seq: Option<u64>,
+    /// θ̂, P, window, lifetime update count.
+    pub state: RlsState<N>,
+}
+
+fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+fn write_values<'a>(out: &mut String, key: &str, values: impl Iterator<Item = &'a f64>) {
+    out.push_str(key);
+    for v in values {
+        let _ = write!(out, " {v:e}");
+    }
+    out.push('\n');
+}
+
+fn row_major<const N: usize>(m: &SMatrix<f64, N, N>) -> impl Iterator<Item = &f64> {
+    // nalgebra stores column-major; P and S are symmetric but the file says row-major.
+    (0..N * N).map(move |k| &m[(k / N, k % N)])
+}
+
+impl<const N: usize> Checkpoint<N> {
+    /// The file's text, into `out` (cleared first; reuse it to write
+    /// without allocating once it has grown).
+    pub fn encode_into(&self, out: &mut String) {
+        out.clear();
+        out.push_str(MAGIC);
+        out.push('\n');
+        let _ = writeln!(out, "params {N}");
+        let _ = writeln!(out, "forgetting_factor {:e}", self.forgetting_factor);
+        let _ = writeln!(out, "lifetime_updates {}", self.state.lifetime_updates);
+        match self.last_seq {
+            Some(s) => {
+                let _ = writeln!(out, "last_seq {s}");
+            }
+            None => out.push_str("last_seq none\n"),
+        }
+        write_values(out, "theta", self.state.theta.iter());
+        write_values(out, "p", row_major(&self.state.p));
+        write_values(out, "window", row_major(&self.state.window));
+        let sum = fnv1a64(out.as_bytes());
+        let _ = writeln!(out, "fnv1a64 {sum:016x}");
+    }
+
+    /// The file's text.
+    pub fn encode(&self) -> String {
+        let mut s = String::new();
+        self.encode_into(&mut s);
+        s
+    }
+
+    /// Parses and checks a checkpoint's text; `path` only names it in errors.
+    pub fn decode(path: &Path, text: &str) -> Result<Self, CheckpointError> {
+        let invalid = |reason: String| CheckpointError::Invalid { path: path.to_owned(), reason };
+        let body_end = text
+            .trim_end_matches('\n')
+            .rfind('\n')
+            .map(|i| i + 1)
+            .ok_or_else(|| invalid("too short to be a checkpoint".into()))?;
+        let (body, sum_line) = text.split_at(body_end);
+        let sum = sum_line
+            .trim_end()
+            .strip_prefix("fnv1a64 ")
+            .and_then(|h| u64::from_str_radix(h, 16).ok())
+            .ok_or_else(|| invalid("last line is not `fnv1a64 <hex>` (truncated?)".into()))?;
+        if fnv1a64(body.as_bytes()) != sum {
+            return Err(invalid("checksum does not match (damaged or edited)".into()));
+        }
+
+        let mut lines = body.lines();
+        if lines.next() != Some(MAGIC) {
+            return Err(invalid(format!("first line is not `{MAGIC}`")));
+        }
+        let mut field = |key: &str| -> Result<Vec<&str>, CheckpointError> {
+            let line = lines.next().ok_or_else(|| invalid(format!("no `{key}` line")))?;
+            let mut words = line.split(' ');
+            if words.next() != Some(key) {
+                return Err(invalid(format!("expected a `{key}` line, found `{line}`")));
+            }
+            Ok(words.collect())
+        };
+        let one = |key: &str, words: Vec<&str>| -> Result<String, CheckpointError> {
+            match words.as_slice() {
+                [w] => Ok((*w).to_owned()),
+                _ => Err(invalid(format!("`{key}` needs one value"))),
+            }
+        };
+        let params = one("params", field("params")?)?;
+        if params != N.to_string() {
+            return Err(invalid(format!("made for {params} parameters, this estimator has {N}")));
+        }
+        let number = |key: &str, w: &str| -> Result<f64, CheckpointError> {
+            w.parse::<f64>().map_err(|_| invalid(format!("`{key}`: {w:?} is not a number")))
+        };
+        let lambda = number("forgetting_factor", &one("forgetting_factor", field("forgetting_factor")?)?)?;
+        let updates = one("lifetime_updates", field("lifetime_updates")?)?;
+        let lifetime_updates = updates
+            .parse::<u64>()
+            .map_err(|_| invalid(format!("`lifetime_updates`: {updates:?} is not a count")))?;
+        let last_seq = match one("last_seq", field("last_seq")?)?.as_str() {
+            "none" => None,
+            s => Some(s.parse::<u64>().map_err(|_| invalid(format!("`last_seq`: {s:?}")))?),
+        };
+        let mut values = |key: &str, count: usize| -> Result<Vec<f64>, CheckpointError> {
+            let words = field(key)?;
+            if words.len() != count {
+                return Err(invalid(format!("`{key}` needs {count} values, has {}", words.len())));
+            }
+            words.iter().map(|w| number(key, w)).collect()
+        };
+        let theta = SVector::<f64, N>::from_iterator(values("theta", N)?);
+        let p = SMatrix::<f64, N, N>::from_row_iterator(values("p", N * N)?);
+        let window = SMatrix::<f64, N, N>::from_row_iterator(values("window", N * N)?);
+        if lines.next().is_some() {
+            return Err(invalid("unexpected lines after `window`".into()));
+        }
+        let state = RlsState { theta, p, window, lifetime_updates };
+        // The same checks a resume makes, so that a loaded checkpoint resumes.
+        state.check().map_err(|e| invalid(e.to_string()))?;
+        if !(lambda > 0.0 && lambda <= 1.0) {
+            return Err(invalid(format!("forgetting factor {lambda} is outside (0, 1]")));
+        }
+        Ok(Self { forgetting_factor: lambda, last_seq, state })
+    }
+
+    /// Reads `path`: `Ok(None)` if there is no such file.
+    pub fn load(path: &Path) -> Result<Option<Self>, CheckpointError> {
+        match fs::read_to_string(path) {
+            Ok(text) => Self::decode(path, &text).map(Some),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
+            Err(e) if e.kind() == io::ErrorKind::InvalidData => Err(CheckpointError::Invalid {
+                path: path.to_owned(),
+                reason: "not UTF-8 text".into(),
+            }),
+            Err(source) => Err(CheckpointError::Io { path: path.to_owned(), op: "read", source }),
+        }
+    }
+
+    /// Writes `path` atomically (temporary, fsync, rename, fsync directory).
+    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+        let mut text = String::new();
+        self.encode_into(&mut text);
+        write_atomic(path, &temporary_path(path), text.as_bytes())
+    }
+}
+
+/// `<path>.tmp`: beside the target, so that the rename stays on one file system.
+pub fn temporary_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".tmp");
+    PathBuf::from(name)
+}
+
+/// Writes `bytes` to `tmp`, fsyncs, renames over `path`, fsyncs the directory.
+pub fn write_atomic(path: &Path, tmp: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let io = |p: &Path, op: &'static str| {
+        let p = p.to_owned();
+        move |source| CheckpointError::Io { path: p, op, source }
+    };
+    let mut f = File::create(tmp).map_err(io(tmp, "create"))?;
+    f.write_all(bytes).map_err(io(tmp, "write"))?;
+    f.sync_all().map_err(io(tmp, "fsync"))?;
+    drop(f);
+    fs::rename(tmp, path).map_err(io(path, "rename the temporary over"))?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir, "fsync the directory of"))?;
+    Ok(())
+}
+
+#[derive(Debug, Default)]
+struct Slot<const N: usize> {
+    pending: Option<Checkpoint<N>>,
+    stop: bool,
+}
+
+type Shared<const N: usize> = Arc<(Mutex<Slot<N>>, Condvar)>;
+
+/// Writes checkpoints on a thread of its own: [`CheckpointWriter::submit`]
+/// only copies the state and wakes the thread; if writes fall behind, only
+/// the newest pending checkpoint is written.
+#[derive(Debug)]
+pub struct CheckpointWriter<const N: usize> {
+    shared: Shared<N>,
+    thread: Option<JoinHandle<Result<(), CheckpointError>>>,
+}
+
+impl<const N: usize> CheckpointWriter<N> {
+    /// Starts the thread that writes to `path`.
+    pub fn spawn(path: PathBuf) -> io::Result<Self> {
+        let shared: Shared<N> = Arc::new((Mutex::new(Slot { pending: None, stop: false }), Condvar::new()));
+        let theirs = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("checkpoint".into())
+            .spawn(move || Self::write_loop(&path, &theirs))?;
+        Ok(Self { shared, thread: Some(thread) })
+    }
+
+    fn write_loop(path: &Path, shared: &Shared<N>) -> Result<(), CheckpointError> {
+        let tmp = temporary_path(path);
+        let mut text = String::with_capacity(1024);
+        let mut failing = false;
+        let (lock, cv) = &**shared;
+        loop {
+            let (cp, stop) = {
+                let mut slot = lock.lock().unwrap_or_else(PoisonError::into_inner);
+                while slot.pending.is_none() && !slot.stop {
+                    slot = cv.wait(slot).unwrap_or_else(PoisonError::into_inner);
+                }
+                (slot.pending.take(), slot.stop)
+            };
+            if let Some(cp) = cp {
+                cp.encode_into(&mut text);
+                match write_atomic(path, &tmp, text.as_bytes()) {
+                    Ok(()) => {
+                        if failing {
+                            tracing::info!(path = %path.display(), "checkpoint written again");
+                        }
+                        failing = false;
+                    }
+                    Err(e) if stop => return Err(e),
+                    Err(e) => {
+                        if !failing {
+                            tracing::warn!("{e}; estimating goes on, a restart would start fresh");
+                        }
+                        failing = true;
+                    }
+                }
+            }
+            if stop {
+                return Ok(());
+            }
+        }
+    }
+
+    /// Hands `cp` to the writer thread (replacing one not yet written).
+    pub fn submit(&self, cp: Checkpoint<N>) {
+        let (lock, cv) = &*self.shared;
+        lock.lock().unwrap_or_else(PoisonError::into_inner).pending = Some(cp);
+        cv.notify_one();
+    }
+
+    /// Writes `last` (if any), stops the thread and returns the result of
+    /// that final write.
+    pub fn finish(mut self, last: Option<Checkpoint<N>>) -> Result<(), CheckpointError> {
+        {
+            let (lock, cv) = &*self.shared;
+            let mut slot = lock.lock().unwrap_or_else(PoisonError::into_inner);
+            if last.is_some() {
+                slot.pending = last;
+            }
+            slot.stop = true;
+            cv.notify_one();
+        }
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(result)) => result,
+            Some(Err(_)) | None => Err(CheckpointError::Invalid {
+                path: PathBuf::from("<writer thread>"),
+                reason: "the checkpoint writer thread panicked".into(),
+            }),
+        }
+    }
+}
+
+impl<const N: usize> Drop for CheckpointWriter<N> {
+    fn drop(&mut self) {
+        if let Some(thread) = self.thread.take() {
+            let (lock, cv) = &*self.shared;
+            lock.lock().unwrap_or_else(PoisonError::into_inner).stop = true;
+            cv.notify_one();
+            let _ = thread.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix2, Vector2};
+
+    fn sample() -> Checkpoint<2> {
+        Checkpoint {
+            forgetting_factor: 0.9999,
+            last_seq: Some(12_345),
+            state: RlsState {
+                theta: Vector2::new(2.1819, 0.040_123_456_789),
+                p: Matrix2::new(1.25e-5, -3.5e-8, -3.5e-8, 5.5e-10),
+                window: Matrix2::new(4.1e3, 9.9e5, 9.9e5, 2.4e8),
+                lifetime_updates: 987_654,
+            },
+        }
+    }
+
+    fn tmp_dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("est-cp-{}-{name}", std::process::id()));
+        let _ = fs::remove_dir_all(&d);
+        fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn round_trips_exactly() {
+        let cp = sample();
+        let text = cp.encode();
+        assert!(text.starts_with(MAGIC));
+        assert_eq!(Checkpoint::<2>::decode(Path::new("x"), &text).unwrap(), cp);
+        let fresh = Checkpoint { last_seq: None, ..cp };
+        assert_eq!(Checkpoint::<2>::decode(Path::new("x"), &fresh.encode()).unwrap(), fresh);
+    }
+
+    #[test]
+    fn refuses_truncated_or_edited_text() {
+        let text = sample().encode();
+        for cut in [0, 10, text.len() / 2, text.len() - 5] {
+            assert!(Checkpoint::<2>::decode(Path::new("x"), &text[..cut]).is_err(), "cut {cut}");
+        }
+        let edited = text.replace("2.1819e0", "2.1818e0");
+        let e = Checkpoint::<2>::decode(Path::new("x"), &edited).unwrap_err().to_string();
+        assert!(e.contains("checksum"), "{e}");
+        assert!(Checkpoint::<3>::decode(Path::new("x"), &text).is_err());
+    }
+
+    #[test]
+    fn refuses_a_p_that_is_not_positive_definite_even_with_good_checksum() {
+        let mut cp = sample();
+        cp.state.p = Matrix2::new(1.0, 2.0, 2.0, 1.0);
+        let e = Checkpoint::<2>::decode(Path::new("x"), &cp.encode()).unwrap_err().to_string();
+        assert!(e.contains("positive definite"), "{e}");
+    }
+
+    #[test]
+    fn save_then_load_and_missing_is_none() {
+        let dir = tmp_dir("save");
+        let path = dir.join("est.ckpt");
+        assert!(Checkpoint::<2>::load(&path).unwrap().is_none());
+        sample().save(&path).unwrap();
+        assert_eq!(Checkpoint::<2>::load(&path).unwrap(), Some(sample()));
+        assert!(!temporary_path(&path).exists());
+        fs::write(&path, b"\xff\xfe garbage").unwrap();
+        assert!(matches!(Checkpoint::<2>::load(&path), Err(CheckpointError::Invalid { .. })));
+        let _ = fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn writer_thread_writes_the_last_submitted() {
+        let dir = tmp_dir("writer");
+        let path = dir.join("est.ckpt");
+        let sut = CheckpointWriter::<2>::spawn(path.clone()).unwrap();
+        let mut cp = sample();
+        for k in 0..100 {
+            cp.state.lifetime_updates = k;
+            sut.submit(cp);
+        }
+        cp.state.lifetime_updates = 1000;
+        sut.finish(Some(cp)).unwrap();
+        assert_eq!(Checkpoint::<2>::load(&path).unwrap().unwrap().state.lifetime_updates, 1000);
+        let _ = fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn writer_reports_a_failed_final_write() {
+        let sut = CheckpointWriter::<2>::spawn(PathBuf::from("/nonexistent-dir/x.ckpt")).unwrap();
+        assert!(matches!(sut.finish(Some(sample())), Err(CheckpointError::Io { .. })));
+    }
+}

@@ -1,0 +1,224 @@
+//! The estimator's tables of the one config file (`shared::ConfigFile`):
+//! `[estimator]` ([`EstimatorConfig`], with `[estimator.realtime]`) and
+//! `[motor]` ([`MotorConfig`]).
+//!
+//! ```toml
+//! [motor]
+//! v_supply = 24.0              # V
+//!
+//! [estimator]
+//! forgetting_factor = 0.9999   # λ
+//! p0_diag = [100.0, 0.01]      # P0 = diag(Ω², (V/rpm)²)
+//! theta0 = [0.0, 0.0]          # θ0 = [R Ω, K_E V/rpm]
+//! min_excitation = 1e-6        # 0 turns the excitation guard off
+//! excitation_window = 500.0    # frames
+//! min_information = 1e-9       # floor on φᵀPφ; 0 turns it off
+//! # max_trace = 1000.0         # default 10 × trace(P0)
+//! pwm_min = 0.05
+//! period_ms = 20
+//! deadline_tolerance_ms = 10   # a frame later than period + this is a miss
+//! # checkpoint = "/var/lib/fdi/motor0.ckpt"   # default: none
+//! checkpoint_interval_ms = 5000
+//!
+//! [estimator.realtime]
+//! # cpu = 1
+//! # fifo_priority = 50
+//! # mlockall = true
+//! ```
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use nalgebra::Vector2;
+use serde::{Deserialize, Serialize};
+use shared::{ConfigError, ConfigFile, Realtime};
+
+use crate::model::{ModelSettings, SettingsError};
+use crate::rls::RlsSettings;
+
+/// `[motor]`: facts of the motor not on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MotorConfig {
+    /// Supply voltage V_supply [V]. By default, 24.
+    pub v_supply: f64,
+}
+
+impl Default for MotorConfig {
+    fn default() -> Self {
+        Self { v_supply: ModelSettings::default().v_supply }
+    }
+}
+
+/// `[estimator]`: RLS settings, period, checkpoint, real-time wishes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// Forgetting factor λ. By default, 0.9999.
+    pub forgetting_factor: f64,
+    /// Diagonal of P0. By default, [100, 0.01].
+    pub p0_diag: [f64; 2],
+    /// θ0 = [R Ω, K_E V/rpm]. By default, [0, 0].
+    pub theta0: [f64; 2],
+    /// Excitation below which updates are withheld. By default, 1e-6.
+    pub min_excitation: f64,
+    /// Excitation window [frames]. By default, 500.
+    pub excitation_window: f64,
+    /// Floor on φᵀPφ. By default, 1e-9.
+    pub min_information: f64,
+    /// Bound on trace(P). By default, 10 × trace(P0).
+    pub max_trace: Option<f64>,
+    /// Minimum duty for a frame to be used. By default, 0.05.
+    pub pwm_min: f64,
+    /// Frame period [ms]. By default, 20.
+    pub period_ms: u64,
+    /// How late a frame may be before its period counts as a miss [ms]. By
+    /// default, 10.
+    pub deadline_tolerance_ms: u64,
+    /// Checkpoint file. By default, none (no checkpoint).
+    pub checkpoint: Option<PathBuf>,
+    /// Checkpoint interval [ms]. By default, 5000.
+    pub checkpoint_interval_ms: u64,
+    /// `[estimator.realtime]`. By default, nothing asked.
+    pub realtime: Realtime,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        let rls = RlsSettings::<2>::default();
+        Self {
+            forgetting_factor: rls.forgetting_factor,
+            p0_diag: rls.p0_diag.into(),
+            theta0: rls.theta0.into(),
+            min_excitation: rls.min_excitation,
+            excitation_window: rls.excitation_window,
+            min_information: rls.min_information,
+            max_trace: rls.max_trace,
+            pwm_min: ModelSettings::default().pwm_min,
+            period_ms: 20,
+            deadline_tolerance_ms: 10,
+            checkpoint: None,
+            checkpoint_interval_ms: 5000,
+            realtime: Realtime::default(),
+        }
+    }
+}
+
+/// Both tables, as read from a config file.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Config {
+    /// `[estimator]`.
+    pub estimator: EstimatorConfig,
+    /// `[motor]`.
+    pub motor: MotorConfig,
+}
+
+impl Config {
+    /// Takes `[estimator]` and `[motor]` out of `file` (defaults where absent).
+    pub fn from_file(file: &ConfigFile) -> Result<Self, ConfigError> {
+        Ok(Self { estimator: file.table("estimator")?, motor: file.table("motor")? })
+    }
+
+    /// The RLS settings.
+    pub fn rls(&self) -> RlsSettings<2> {
+        let e = &self.estimator;
+        RlsSettings {
+            forgetting_factor: e.forgetting_factor,
+            p0_diag: Vector2::from(e.p0_diag),
+            theta0: Vector2::from(e.theta0),
+            min_excitation: e.min_excitation,
+            excitation_window: e.excitation_window,
+            min_information: e.min_information,
+            max_trace: e.max_trace,
+        }
+    }
+
+    /// The process-model settings.
+    pub fn model(&self) -> ModelSettings {
+        ModelSettings { v_supply: self.motor.v_supply, pwm_min: self.estimator.pwm_min }
+    }
+
+    /// Period, deadline tolerance and checkpoint interval.
+    pub fn timing(&self) -> Result<Timing, SettingsError> {
+        let e = &self.estimator;
+        for (name, ms) in [
+            ("period_ms", e.period_ms),
+            ("checkpoint_interval_ms", e.checkpoint_interval_ms),
+        ] {
+            if ms == 0 {
+                return Err(SettingsError::Duration(name));
+            }
+        }
+        Ok(Timing {
+            period: Duration::from_millis(e.period_ms),
+            deadline_tolerance: Duration::from_millis(e.deadline_tolerance_ms),
+            checkpoint_interval: Duration::from_millis(e.checkpoint_interval_ms),
+        })
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        self.rls().validate()?;
+        self.model().validate()?;
+        self.timing()?;
+        Ok(())
+    }
+}
+
+/// The estimator process's times.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Timing {
+    /// Frame period.
+    pub period: Duration,
+    /// Lateness allowed before a period counts as a miss.
+    pub deadline_tolerance: Duration,
+    /// Checkpoint interval.
+    pub checkpoint_interval: Duration,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn empty_file_gives_the_documented_defaults() {
+        let sut = Config::from_file(&ConfigFile::empty()).unwrap();
+        assert_eq!(sut.rls(), RlsSettings::default());
+        assert_eq!(sut.model(), ModelSettings::default());
+        assert_eq!(sut.timing().unwrap().period, Duration::from_millis(20));
+        assert!(sut.estimator.checkpoint.is_none());
+    }
+
+    #[test]
+    fn reads_both_tables_and_realtime() {
+        let text = "[motor]\nv_supply = 12.0\n[estimator]\nforgetting_factor = 0.999\n\
+                    checkpoint = \"/tmp/x.ckpt\"\n[estimator.realtime]\ncpu = 1\n";
+        let file = ConfigFile::parse(Path::new("x.toml"), text).unwrap();
+        let sut = Config::from_file(&file).unwrap();
+        assert_eq!(sut.model().v_supply, 12.0);
+        assert_eq!(sut.rls().forgetting_factor, 0.999);
+        assert_eq!(sut.estimator.realtime.cpu, Some(1));
+        assert_eq!(sut.estimator.checkpoint.as_deref(), Some(Path::new("/tmp/x.ckpt")));
+        sut.validate().unwrap();
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_naming_it() {
+        let file = ConfigFile::parse(Path::new("x.toml"), "[estimator]\nlambda = 0.9\n").unwrap();
+        let e = Config::from_file(&file).unwrap_err().to_string();
+        assert!(e.contains("lambda"), "{e}");
+    }
+
+    #[test]
+    fn validate_names_the_bad_key() {
+        let file =
+            ConfigFile::parse(Path::new("x.toml"), "[estimator]\nforgetting_factor = 1.5\n")
+                .unwrap();
+        let e = Config::from_file(&file).unwrap().validate().unwrap_err().to_string();
+        assert!(e.contains("[estimator]") && e.contains("forgetting factor"), "{e}");
+        let file = ConfigFile::parse(Path::new("x.toml"), "[motor]\nv_supply = -1.0\n").unwrap();
+        let e = Config::from_file(&file).unwrap().validate().unwrap_err().to_string();
+        assert!(e.contains("v_supply"), "{e}");
+    }
+}
