@@ -5,6 +5,8 @@
 //! ```
 //!
 //! - [`sim`]: board-sim, the simulated smart network board and motor.
+//! - [`transport`]: the serial line behind the [`transport::Transport`] trait.
 #![warn(missing_docs)]
 
 pub mod sim;
+pub mod transport;

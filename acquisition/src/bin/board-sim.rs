@@ -1,0 +1,105 @@
+//! `board-sim`: the simulated smart network board and motor (SPEC §5).
+//!
+//! ```text
+//! board-sim --link /tmp/fdi-tty [--fast] [--scenario paper-1] [--profile paper] [--seed 1]
+//! board-sim --port /dev/ttyUSB1 ...
+//! ```
+//! Prints `ready <link> -> <device>` on stdout once the line is up.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use acquisition::sim::{Line, Profile, Scenario, SimConfig, run};
+use anyhow::{Context, bail};
+use clap::Parser;
+
+/// The simulated smart network board: speaks wire protocol v1 on a
+/// pseudo-terminal or a serial port and publishes the truth of each frame.
+#[derive(Debug, Parser)]
+#[command(name = "board-sim", version)]
+struct Args {
+    /// Create a pseudo-terminal and make this path a symbolic link to it.
+    #[arg(long, conflicts_with = "port", required_unless_present = "port")]
+    link: Option<PathBuf>,
+    /// Drive a real serial device instead (19200 8N1).
+    #[arg(long)]
+    port: Option<String>,
+    /// Send as fast as the reader takes frames instead of in real time.
+    #[arg(long)]
+    fast: bool,
+    /// Scenario: paper-1, paper-2, paper-3 or a TOML file.
+    #[arg(long, default_value = "paper-1")]
+    scenario: String,
+    /// Motor profile: paper or ideal.
+    #[arg(long, default_value = "paper")]
+    profile: String,
+    /// Seed of all randomness (same seed, same bytes).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Instance name: the truth goes out on fdi/<instance>/truth.
+    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
+    instance: String,
+    /// Do not publish the truth channel.
+    #[arg(long)]
+    no_truth: bool,
+    /// Seconds to wait for token return after the scenario's end.
+    #[arg(long, default_value_t = 10.0)]
+    linger: f64,
+    /// Override the scenario's duration [s of motor time].
+    #[arg(long)]
+    duration: Option<f64>,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .init();
+    if let Err(e) = real_main() {
+        eprintln!("board-sim: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    shared::ipc::validate_instance(&args.instance)?;
+    shared::shutdown::install().context("installing signal handlers")?;
+    let Some(profile) = Profile::by_name(&args.profile) else {
+        bail!("profile {:?} is neither paper nor ideal", args.profile);
+    };
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration {d} must be a positive number of seconds");
+        }
+        scenario.duration_s = d;
+    }
+    if !(args.linger.is_finite() && args.linger >= 0.0) {
+        bail!("--linger {} must be a non-negative number of seconds", args.linger);
+    }
+    let line = match (args.link, args.port) {
+        (Some(l), None) => Line::Pty(l),
+        (None, Some(p)) => Line::Port(p),
+        _ => bail!("give exactly one of --link <path> or --port <device>"),
+    };
+    let mut cfg = SimConfig::new(line);
+    cfg.fast = args.fast;
+    cfg.profile = profile;
+    cfg.scenario = scenario;
+    cfg.seed = args.seed;
+    cfg.instance = args.instance;
+    cfg.publish_truth = !args.no_truth;
+    cfg.linger = Duration::from_secs_f64(args.linger);
+    let summary = run(cfg, |name| {
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, "ready {name}");
+        let _ = out.flush();
+    })?;
+    tracing::info!(?summary, "board-sim done");
+    Ok(())
+}

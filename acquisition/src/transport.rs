@@ -1,0 +1,258 @@
+//! The serial line behind a small trait, so a real port (RS-485 adapter), a
+//! pseudo-terminal and a test double are interchangeable.
+//!
+//! - [`Transport`]: write bytes, read with a timeout.
+//! - [`FdTransport`]: any file descriptor (a pseudo-terminal's master side).
+//! - [`SerialTransport`]: a device opened with `serialport` at 19200 8N1.
+//! - [`Pty`]: a pseudo-terminal whose slave side is linked at a path, so
+//!   another process opens the path exactly as it would `/dev/ttyUSB0`.
+
+use std::fs::File;
+use std::io::{self, Read, Write};
+use std::os::fd::{AsFd, AsRawFd, OwnedFd};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// A byte link.
+pub trait Transport: Send {
+    /// Writes all of `bytes`, blocking while the line (or reader) is behind.
+    fn write_all(&mut self, bytes: &[u8]) -> io::Result<()>;
+    /// Reads what is there, waiting up to `timeout` for the first byte;
+    /// `Ok(0)` on timeout. A closed or vanished line is an error.
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize>;
+    /// A second handle on the same line (for a reader thread).
+    fn try_clone_box(&self) -> io::Result<Box<dyn Transport>>;
+}
+
+/// Waits until `fd` is readable or `timeout` passes (poll(2)); true if readable.
+pub fn wait_readable(fd: &impl AsRawFd, timeout: Duration) -> io::Result<bool> {
+    let mut pfd = libc::pollfd { fd: fd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+    // SAFETY: one valid pollfd for the duration of the call.
+    let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
+    match rc {
+        -1 => Err(io::Error::last_os_error()),
+        0 => Ok(false),
+        _ if pfd.revents & (libc::POLLERR | libc::POLLNVAL) != 0 => {
+            Err(io::Error::new(io::ErrorKind::BrokenPipe, "line closed"))
+        }
+        // POLLHUP with no data: the other side is gone.
+        _ if pfd.revents & libc::POLLIN == 0 && pfd.revents & libc::POLLHUP != 0 => {
+            Err(io::Error::new(io::ErrorKind::BrokenPipe, "line hung up"))
+        }
+        _ => Ok(true),
+    }
+}
+
+/// A transport over a file descriptor.
+#[derive(Debug)]
+pub struct FdTransport {
+    file: File,
+}
+
+impl FdTransport {
+    /// Wraps an open descriptor.
+    pub fn new(fd: OwnedFd) -> Self {
+        Self { file: File::from(fd) }
+    }
+}
+
+impl Transport for FdTransport {
+    fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.file.write_all(bytes)
+    }
+
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+        if !wait_readable(&self.file, timeout)? {
+            return Ok(0);
+        }
+        match self.file.read(buf) {
+            Ok(0) => Err(io::Error::new(io::ErrorKind::UnexpectedEof, "line closed")),
+            other => other,
+        }
+    }
+
+    fn try_clone_box(&self) -> io::Result<Box<dyn Transport>> {
+        Ok(Box::new(Self { file: self.file.try_clone()? }))
+    }
+}
+
+/// A serial device at 19200 8N1, no flow control (SPEC §2).
+pub struct SerialTransport {
+    port: Box<dyn serialport::SerialPort>,
+}
+
+impl std::fmt::Debug for SerialTransport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SerialTransport").field("port", &self.port.name()).finish()
+    }
+}
+
+/// Why a serial device could not be opened.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot open serial port {path}: {reason}")]
+pub struct PortOpenError {
+    /// The device.
+    pub path: String,
+    /// Why, with what to do.
+    pub reason: String,
+}
+
+impl PortOpenError {
+    /// True if the device does not exist (yet): worth retrying with backoff.
+    pub fn is_missing(&self) -> bool {
+        !Path::new(&self.path).exists()
+    }
+}
+
+impl SerialTransport {
+    /// Opens `path` at `baud` 8N1, exclusively.
+    pub fn open(path: &str, baud: u32) -> Result<Self, PortOpenError> {
+        let port = serialport::new(path, baud)
+            .data_bits(serialport::DataBits::Eight)
+            .parity(serialport::Parity::None)
+            .stop_bits(serialport::StopBits::One)
+            .flow_control(serialport::FlowControl::None)
+            .timeout(Duration::from_millis(100))
+            .open()
+            .map_err(|e| PortOpenError {
+                path: path.to_owned(),
+                reason: match e.kind() {
+                    serialport::ErrorKind::NoDevice => {
+                        format!("{e}; is the adapter plugged in and the path right?")
+                    }
+                    serialport::ErrorKind::Io(io::ErrorKind::NotFound) => {
+                        "no such device; is the adapter plugged in and the path right?".into()
+                    }
+                    serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => {
+                        format!("{e}; add the user to the dialout group")
+                    }
+                    _ => format!("{e}; is another program holding it?"),
+                },
+            })?;
+        Ok(Self { port })
+    }
+
+    /// The port, for settings beyond the trait.
+    pub fn port(&self) -> &dyn serialport::SerialPort {
+        self.port.as_ref()
+    }
+}
+
+impl Transport for SerialTransport {
+    fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
+        self.port.write_all(bytes)?;
+        self.port.flush()
+    }
+
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+        self.port.set_timeout(timeout).map_err(io::Error::other)?;
+        match self.port.read(buf) {
+            Ok(0) => Err(io::Error::new(io::ErrorKind::UnexpectedEof, "line closed")),
+            Ok(n) => Ok(n),
+            Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn try_clone_box(&self) -> io::Result<Box<dyn Transport>> {
+        let port = self.port.try_clone().map_err(io::Error::other)?;
+        Ok(Box::new(Self { port }))
+    }
+}
+
+/// A pseudo-terminal linked at a path. The slave side is set raw and held
+/// open (so the master does not see a hang-up before the other process
+/// opens it); dropping the `Pty` closes both sides and removes the link.
+#[derive(Debug)]
+pub struct Pty {
+    master: Option<OwnedFd>,
+    _slave: OwnedFd,
+    link: PathBuf,
+    device: PathBuf,
+}
+
+impl Pty {
+    /// Opens a pseudo-terminal and makes `link` a symbolic link to its
+    /// slave device. An existing symbolic link at `link` is replaced; any
+    /// other file there is an error.
+    pub fn open_linked(link: &Path) -> io::Result<Self> {
+        let pair = nix::pty::openpty(None, None).map_err(io::Error::from)?;
+        let device = nix::unistd::ttyname(pair.slave.as_fd()).map_err(io::Error::from)?;
+        let mut t = nix::sys::termios::tcgetattr(pair.slave.as_fd()).map_err(io::Error::from)?;
+        nix::sys::termios::cfmakeraw(&mut t);
+        nix::sys::termios::tcsetattr(pair.slave.as_fd(), nix::sys::termios::SetArg::TCSANOW, &t)
+            .map_err(io::Error::from)?;
+        match std::fs::symlink_metadata(link) {
+            Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)?,
+            Ok(_) => {
+                return Err(io::Error::new(
+                    io::ErrorKind::AlreadyExists,
+                    format!("{} exists and is not a symbolic link; choose another --link path", link.display()),
+                ));
+            }
+            Err(_) => {}
+        }
+        std::os::unix::fs::symlink(&device, link)?;
+        Ok(Self { master: Some(pair.master), _slave: pair.slave, link: link.to_owned(), device })
+    }
+
+    /// The slave device (`/dev/pts/N`).
+    pub fn device(&self) -> &Path {
+        &self.device
+    }
+
+    /// The link path.
+    pub fn link(&self) -> &Path {
+        &self.link
+    }
+
+    /// The master side as a transport (call once).
+    pub fn take_master(&mut self) -> Option<FdTransport> {
+        self.master.take().map(FdTransport::new)
+    }
+}
+
+impl Drop for Pty {
+    fn drop(&mut self) {
+        // Only remove the link if it still points at our device.
+        if std::fs::read_link(&self.link).is_ok_and(|t| t == self.device) {
+            let _ = std::fs::remove_file(&self.link);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bytes_cross_a_linked_pty_both_ways() {
+        let dir = std::env::temp_dir().join(format!("fdi-pty-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("tty");
+        let mut pty = Pty::open_linked(&link).unwrap();
+        let mut master = pty.take_master().unwrap();
+        let mut port = SerialTransport::open(link.to_str().unwrap(), 19_200).unwrap();
+        master.write_all(&[1, 2, 3]).unwrap();
+        let mut buf = [0u8; 8];
+        let mut got = Vec::new();
+        while got.len() < 3 {
+            let n = port.read_timeout(&mut buf, Duration::from_secs(5)).unwrap();
+            assert!(n > 0, "timed out");
+            got.extend_from_slice(&buf[..n]);
+        }
+        assert_eq!(got, [1, 2, 3]);
+        port.write_all(&[9, 8]).unwrap();
+        let mut got = Vec::new();
+        while got.len() < 2 {
+            let n = master.read_timeout(&mut buf, Duration::from_secs(5)).unwrap();
+            assert!(n > 0, "timed out");
+            got.extend_from_slice(&buf[..n]);
+        }
+        assert_eq!(got, [9, 8]);
+        drop(pty);
+        assert!(!link.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,166 @@
+//! Helpers for the system tests: find the built binaries, spawn them as
+//! children that die with the test, unique instance names and temp dirs,
+//! and a watchdog so a stuck test fails instead of hanging CI.
+#![warn(missing_docs)]
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::Duration;
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// The directory holding this test's build (`target/<profile>`).
+pub fn target_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    // target/<profile>/deps/system-xxxx → target/<profile>
+    exe.parent().and_then(Path::parent).expect("target dir").to_owned()
+}
+
+/// Path of a workspace binary, building it (same profile) if it is missing.
+pub fn bin(name: &str) -> PathBuf {
+    let path = target_dir().join(name);
+    if !path.exists() {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "--bins", "--workspace"]);
+        if target_dir().ends_with("release") {
+            cmd.arg("--release");
+        }
+        let st = cmd.status().expect("running cargo build");
+        assert!(st.success(), "cargo build of the binaries failed");
+    }
+    assert!(path.exists(), "{} not built", path.display());
+    path
+}
+
+/// A fresh instance name: `<tag>-<pid>-<n>`.
+pub fn instance(tag: &str) -> String {
+    format!("{tag}-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::SeqCst))
+}
+
+/// A temporary directory removed on drop.
+#[derive(Debug)]
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    /// Creates `/tmp/fdi-test-<tag>-<pid>-<n>`.
+    pub fn new(tag: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("fdi-test-{}", instance(tag)));
+        std::fs::create_dir_all(&p).expect("temp dir");
+        Self(p)
+    }
+
+    /// The directory.
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    /// A path inside it.
+    pub fn join(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A child process killed (SIGKILL) when dropped, and when the test
+/// process dies (PR_SET_PDEATHSIG).
+#[derive(Debug)]
+pub struct Proc {
+    /// The child.
+    pub child: Child,
+    /// Its name, for messages.
+    pub name: String,
+}
+
+impl Proc {
+    /// Spawns `cmd` with stdin closed and stdout piped, stderr inherited.
+    pub fn spawn(name: &str, mut cmd: Command) -> Self {
+        cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::inherit());
+        // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {name}: {e}"));
+        Self { child, name: name.to_owned() }
+    }
+
+    /// Sends `sig` to the child.
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, sig) };
+    }
+
+    /// Reads stdout lines until one starts with `prefix`; returns it.
+    pub fn wait_line(&mut self, prefix: &str) -> String {
+        use std::io::BufRead;
+        let out = self.child.stdout.as_mut().expect("piped stdout");
+        let mut reader = std::io::BufReader::new(out);
+        let mut line = String::new();
+        loop {
+            line.clear();
+            let n = reader.read_line(&mut line).expect("reading child stdout");
+            assert!(n > 0, "{} exited before printing {prefix:?}", self.name);
+            if line.starts_with(prefix) {
+                return line.trim_end().to_owned();
+            }
+        }
+    }
+
+    /// Waits for the exit status.
+    pub fn wait(&mut self) -> std::process::ExitStatus {
+        self.child.wait().expect("wait")
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Fails the whole test binary if the returned guard lives longer than
+/// `limit`: a hung test is a failure, never a hang. Not a timing assertion.
+pub fn watchdog(name: &str, limit: Duration) -> Watchdog {
+    let (tx, rx) = std::sync::mpsc::channel::<()>();
+    let name = name.to_owned();
+    std::thread::spawn(move || {
+        if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(limit) {
+            eprintln!("watchdog: test {name} still running after {limit:?}; aborting");
+            std::process::exit(101);
+        }
+    });
+    Watchdog(Some(tx))
+}
+
+/// Cancels its watchdog when dropped.
+#[derive(Debug)]
+pub struct Watchdog(Option<std::sync::mpsc::Sender<()>>);
+
+impl Drop for Watchdog {
+    fn drop(&mut self) {
+        if let Some(tx) = self.0.take() {
+            let _ = tx.send(());
+        }
+    }
+}
+
+/// Starts board-sim on a pseudo-terminal at `link`, waits for it to be up.
+pub fn board_sim(link: &Path, instance: &str, extra: &[&str]) -> Proc {
+    let mut cmd = Command::new(bin("board-sim"));
+    cmd.env("RUST_LOG", std::env::var("FDI_TEST_LOG").unwrap_or_else(|_| "warn".into()));
+    cmd.arg("--link").arg(link).args(["--instance", instance]).args(extra);
+    let mut p = Proc::spawn("board-sim", cmd);
+    p.wait_line("ready");
+    p
+}

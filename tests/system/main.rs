@@ -1,0 +1,5 @@
+//! System tests: every process is a real OS process, the line a real
+//! pseudo-terminal, the messages real iceoryx2 shared memory. One module per
+//! topic; each test runs under its own instance name so they run side by side.
+
+mod board_sim;
