@@ -24,7 +24,15 @@ fn main() {
             let th = e.theta().unwrap_or([0.0; 2]);
             println!(
                 "{:5.0} {:.4} {:.4} {:.5} {:6.1} {:5.2} {:.2} {:4.0} {:.3}",
-                f.truth.motor_time_s, f.truth.r_ohm, th[0], th[1], f.truth.winding_c, f.truth.supply_v, min_ib, s.rpm, s.pwm
+                f.truth.motor_time_s,
+                f.truth.r_ohm,
+                th[0],
+                th[1],
+                f.truth.winding_c,
+                f.truth.supply_v,
+                min_ib,
+                s.rpm,
+                s.pwm
             );
             min_ib = f64::MAX;
         }

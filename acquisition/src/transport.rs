@@ -77,13 +77,15 @@ impl Transport for FdTransport {
     }
 }
 
-/// A serial device at 19200 8N1, no flow control (SPEC §2).
+/// A serial device at 19200 8N1, no flow control (SPEC §2), opened
+/// exclusively (TIOCEXCL and flock, by `serialport`).
 pub struct SerialTransport {
-    port: Box<dyn serialport::SerialPort>,
+    port: serialport::TTYPort,
 }
 
 impl std::fmt::Debug for SerialTransport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        use serialport::SerialPort;
         f.debug_struct("SerialTransport").field("port", &self.port.name()).finish()
     }
 }
@@ -108,35 +110,81 @@ impl PortOpenError {
 impl SerialTransport {
     /// Opens `path` at `baud` 8N1, exclusively.
     pub fn open(path: &str, baud: u32) -> Result<Self, PortOpenError> {
-        let port = serialport::new(path, baud)
+        let builder = serialport::new(path, baud)
             .data_bits(serialport::DataBits::Eight)
             .parity(serialport::Parity::None)
             .stop_bits(serialport::StopBits::One)
             .flow_control(serialport::FlowControl::None)
-            .timeout(Duration::from_millis(100))
-            .open()
-            .map_err(|e| PortOpenError {
-                path: path.to_owned(),
-                reason: match e.kind() {
-                    serialport::ErrorKind::NoDevice => {
-                        format!("{e}; is the adapter plugged in and the path right?")
-                    }
-                    serialport::ErrorKind::Io(io::ErrorKind::NotFound) => {
-                        "no such device; is the adapter plugged in and the path right?".into()
-                    }
-                    serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => {
-                        format!("{e}; add the user to the dialout group")
-                    }
-                    _ => format!("{e}; is another program holding it?"),
-                },
-            })?;
+            .timeout(Duration::from_millis(100));
+        let port = serialport::TTYPort::open(&builder).map_err(|e| PortOpenError {
+            path: path.to_owned(),
+            reason: match e.kind() {
+                serialport::ErrorKind::NoDevice => {
+                    format!("{e}; is the adapter plugged in and the path right?")
+                }
+                serialport::ErrorKind::Io(io::ErrorKind::NotFound) => {
+                    "no such device; is the adapter plugged in and the path right?".into()
+                }
+                serialport::ErrorKind::Io(io::ErrorKind::PermissionDenied) => {
+                    format!("{e}; add the user to the dialout group")
+                }
+                _ => format!("{e}; is another program holding it?"),
+            },
+        })?;
         Ok(Self { port })
     }
 
-    /// The port, for settings beyond the trait.
-    pub fn port(&self) -> &dyn serialport::SerialPort {
-        self.port.as_ref()
+    /// Asks the driver to pass received bytes on at once (ASYNC_LOW_LATENCY):
+    /// an FTDI USB adapter otherwise holds them up to 16 ms, most of a 20 ms
+    /// period. Fails on a line that is no UART (a pseudo-terminal).
+    pub fn set_low_latency(&self) -> io::Result<()> {
+        set_low_latency(self.port.as_raw_fd())
     }
+}
+
+/// `struct serial_struct` of `<linux/serial.h>`.
+#[repr(C)]
+#[derive(Debug, Default)]
+struct SerialStruct {
+    kind: libc::c_int,
+    line: libc::c_int,
+    port: libc::c_uint,
+    irq: libc::c_int,
+    flags: libc::c_int,
+    xmit_fifo_size: libc::c_int,
+    custom_divisor: libc::c_int,
+    baud_base: libc::c_int,
+    close_delay: libc::c_ushort,
+    io_type: libc::c_char,
+    reserved_char: libc::c_char,
+    hub6: libc::c_int,
+    closing_wait: libc::c_ushort,
+    closing_wait2: libc::c_ushort,
+    iomem_base: usize,
+    iomem_reg_shift: libc::c_ushort,
+    port_high: libc::c_uint,
+    iomap_base: libc::c_ulong,
+}
+
+const ASYNC_LOW_LATENCY: libc::c_int = 1 << 13;
+
+fn set_low_latency(fd: i32) -> io::Result<()> {
+    let mut ss = SerialStruct::default();
+    // SAFETY: TIOCGSERIAL / TIOCSSERIAL read and write one serial_struct, whose
+    // layout above is the kernel's; `ss` lives across both calls.
+    unsafe {
+        if libc::ioctl(fd, libc::TIOCGSERIAL, &mut ss) != 0 {
+            return Err(io::Error::last_os_error());
+        }
+        if ss.flags & ASYNC_LOW_LATENCY != 0 {
+            return Ok(());
+        }
+        ss.flags |= ASYNC_LOW_LATENCY;
+        if libc::ioctl(fd, libc::TIOCSSERIAL, &ss) != 0 {
+            return Err(io::Error::last_os_error());
+        }
+    }
+    Ok(())
 }
 
 impl Transport for SerialTransport {
@@ -146,7 +194,11 @@ impl Transport for SerialTransport {
     }
 
     fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
-        self.port.set_timeout(timeout).map_err(io::Error::other)?;
+        // poll(2) ourselves: it reports a vanished device (POLLHUP / POLLERR),
+        // which serialport's read with timeout would take for a quiet line.
+        if !wait_readable(&self.port, timeout)? {
+            return Ok(0);
+        }
         match self.port.read(buf) {
             Ok(0) => Err(io::Error::new(io::ErrorKind::UnexpectedEof, "line closed")),
             Ok(n) => Ok(n),
@@ -156,7 +208,7 @@ impl Transport for SerialTransport {
     }
 
     fn try_clone_box(&self) -> io::Result<Box<dyn Transport>> {
-        let port = self.port.try_clone().map_err(io::Error::other)?;
+        let port = self.port.try_clone_native().map_err(io::Error::other)?;
         Ok(Box::new(Self { port }))
     }
 }
@@ -188,7 +240,10 @@ impl Pty {
             Ok(_) => {
                 return Err(io::Error::new(
                     io::ErrorKind::AlreadyExists,
-                    format!("{} exists and is not a symbolic link; choose another --link path", link.display()),
+                    format!(
+                        "{} exists and is not a symbolic link; choose another --link path",
+                        link.display()
+                    ),
                 ));
             }
             Err(_) => {}

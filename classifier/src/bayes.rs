@@ -275,8 +275,8 @@ mod tests {
             let sum: f64 = c.posteriors().iter().sum();
             assert!((sum - 1.0).abs() < 1e-12, "x={x} sum={sum}");
             let direct = direct_posteriors_1d(&THREE, x);
-            for i in 0..3 {
-                assert!((c.posteriors[i] - direct[i]).abs() < 1e-12, "x={x} class {i}");
+            for (i, want) in direct.iter().enumerate() {
+                assert!((c.posteriors[i] - want).abs() < 1e-12, "x={x} class {i}");
             }
         }
     }
@@ -303,8 +303,8 @@ mod tests {
         let direct = direct_posteriors_1d(&classes, 0.0);
         assert_eq!(direct[2], 0.0, "the test needs an underflow");
         let c = sut.classify(&[0.0]);
-        for i in 0..3 {
-            assert!((c.posteriors[i] - direct[i]).abs() < 1e-12, "class {i}");
+        for (i, want) in direct.iter().enumerate() {
+            assert!((c.posteriors[i] - want).abs() < 1e-12, "class {i}");
         }
         assert!((c.discriminants[2] - (-5000.0 + sut.prepared(2).log_norm)).abs() < 1e-9);
     }
@@ -346,8 +346,8 @@ mod tests {
             .collect();
         let total: f64 = direct.iter().sum();
         let c = sut.classify(&x);
-        for i in 0..2 {
-            assert!((c.posteriors[i] - direct[i] / total).abs() < 1e-12);
+        for (i, joint) in direct.iter().enumerate() {
+            assert!((c.posteriors[i] - joint / total).abs() < 1e-12);
         }
     }
 
@@ -370,11 +370,27 @@ mod tests {
     #[test]
     fn rejects_bad_priors() {
         let c = |p| ClassSpec { mean: [0.0], covariance: [[1.0]], prior: p };
-        assert_eq!(GaussianBayes::new(&[c(0.0), c(1.0)]).unwrap_err(), (Some(0), ClassDefect::Prior(0.0)));
+        assert_eq!(
+            GaussianBayes::new(&[c(0.0), c(1.0)]).unwrap_err(),
+            (Some(0), ClassDefect::Prior(0.0))
+        );
         assert!(matches!(
             GaussianBayes::new(&[c(0.5), c(0.6)]).unwrap_err(),
             (None, ClassDefect::PriorSum(_))
         ));
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn posteriors_are_a_distribution_for_any_finite_input(x in -1e6f64..1e6) {
+            let sut = one_d(&THREE);
+            let c = sut.classify(&[x]);
+            let sum: f64 = c.posteriors().iter().sum();
+            proptest::prop_assert!((sum - 1.0).abs() < 1e-12);
+            proptest::prop_assert!(c.posteriors().iter().all(|p| (0.0..=1.0).contains(p)));
+            let largest = c.posteriors().iter().cloned().fold(0.0, f64::max);
+            proptest::prop_assert_eq!(c.posteriors[c.map_class], largest);
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@
 //! log = "diagnosis.csv"        # diagnosis log, relative to the config file; none by default
 //! screen = "auto"              # auto | tui | plain | off
 //! lossless = false             # publish diagnoses with back-pressure (fast test runs)
-//! chart_span_s = 600           # dashboard chart span [s]
+//! chart_span_s = 600           # dashboard chart span \[s\]
 //!
 //! [classifier.realtime]        # shared::Realtime
 //! cpu = 1
@@ -77,7 +77,7 @@ pub struct ClassifierConfig {
     pub screen: ScreenMode,
     /// Publish diagnoses losslessly (back-pressure), for fast runs. By default, false.
     pub lossless: bool,
-    /// Span of the dashboard's R̂ and K̂_E charts [s]. By default, 600.
+    /// Span of the dashboard's R̂ and K̂_E charts \[s\]. By default, 600.
     pub chart_span_s: u32,
     /// Core pinning, SCHED_FIFO, mlockall. By default, none.
     pub realtime: Realtime,
@@ -151,7 +151,7 @@ pub struct Settings {
     pub delivery: Delivery,
     /// Screen, already resolved (never [`ScreenMode::Auto`]).
     pub screen: ScreenMode,
-    /// Chart span [s].
+    /// Chart span \[s\].
     pub chart_span_s: u32,
     /// Real-time wishes.
     pub realtime: Realtime,
@@ -246,7 +246,8 @@ mod tests {
         .unwrap();
         let table: ClassifierConfig = cfg.table("classifier").unwrap();
         let sut =
-            Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &Overrides::default()).unwrap();
+            Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &Overrides::default())
+                .unwrap();
         assert_eq!(sut.hold, 7);
         assert_eq!(sut.log.as_deref(), Some(Path::new("/etc/fdi/d.csv")));
         assert_eq!(sut.screen, ScreenMode::Off);

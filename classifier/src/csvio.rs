@@ -91,7 +91,11 @@ impl<R: BufRead> CsvReader<R> {
             Some(&(a, b)) => Ok(self.line[a..b].trim()),
             None => Err(self.error(
                 col,
-                format!("missing: the line has {} fields, the header {}", self.fields.len(), self.header.len()),
+                format!(
+                    "missing: the line has {} fields, the header {}",
+                    self.fields.len(),
+                    self.header.len()
+                ),
             )),
         }
     }
@@ -124,6 +128,21 @@ impl<R: BufRead> CsvReader<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    proptest::proptest! {
+        #[test]
+        fn does_not_panic_on_random_bytes(
+            bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..400)
+        ) {
+            if let Ok(mut sut) = CsvReader::new(&bytes[..], "f.csv") {
+                let col = sut.find("r_ohm").unwrap_or(0);
+                while let Ok(true) = sut.next_record() {
+                    let _ = sut.number(col);
+                    let _ = sut.field(col + 3);
+                }
+            }
+        }
+    }
 
     #[test]
     fn picks_columns_and_names_bad_fields() {

@@ -83,13 +83,8 @@ impl DiagnosisLog {
             }
         }
         let expected = header(n_classes);
-        let mut sut = Self {
-            file,
-            path: path.to_owned(),
-            buf: Vec::with_capacity(512),
-            n_classes,
-            rows: 0,
-        };
+        let mut sut =
+            Self { file, path: path.to_owned(), buf: Vec::with_capacity(512), n_classes, rows: 0 };
         if keep == 0 {
             sut.buf.extend_from_slice(expected.as_bytes());
             sut.buf.push(b'\n');
@@ -116,7 +111,8 @@ impl DiagnosisLog {
         if motor_time_s.is_finite() {
             let _ = write!(buf, "{motor_time_s:.3}");
         }
-        let _ = write!(buf, ",{:.6},{:.8},{}", d.r_ohm, d.ke_v_per_rpm, class_label(d.reported_class));
+        let _ =
+            write!(buf, ",{:.6},{:.8},{}", d.r_ohm, d.ke_v_per_rpm, class_label(d.reported_class));
         for i in 0..self.n_classes {
             buf.push(b',');
             if i < n {
@@ -240,9 +236,11 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         let r = rows(&text);
         assert_eq!(r.len(), 4);
-        assert!(text.starts_with(
-            "seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,p1,p2,p3,p4,latency_us,"
-        ));
+        assert!(
+            text.starts_with(
+                "seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,p1,p2,p3,p4,latency_us,"
+            )
+        );
         assert!(r.iter().all(|row| row.len() == r[0].len()));
         assert_eq!(r[1][4], "none");
         assert_eq!(r[2][4], "0");

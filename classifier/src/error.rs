@@ -148,7 +148,9 @@ pub enum OfflineError {
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
     /// open / read / truncate / write failed.
-    #[error("diagnosis log {path}: cannot {what} ({source}); check the directory exists and is writable")]
+    #[error(
+        "diagnosis log {path}: cannot {what} ({source}); check the directory exists and is writable"
+    )]
     Io {
         /// The log file.
         path: PathBuf,

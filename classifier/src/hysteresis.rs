@@ -22,7 +22,13 @@ impl Hysteresis {
     /// row (`hold` 0 is taken as 1: every estimate is reported at once).
     /// Until then the reported class is [`CLASS_NONE`].
     pub fn new(hold: u32) -> Self {
-        Self { hold: hold.max(1), candidate: CLASS_NONE, run: 0, reported: CLASS_NONE, reported_for: 0 }
+        Self {
+            hold: hold.max(1),
+            candidate: CLASS_NONE,
+            run: 0,
+            reported: CLASS_NONE,
+            reported_for: 0,
+        }
     }
 
     /// Takes the next instant class (0.., or [`shared::CLASS_UNKNOWN`]) and

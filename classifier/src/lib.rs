@@ -1,1 +1,63 @@
-//! Classifier (in progress).
+//! The FDI-master's classifier: Gaussian Bayes fault diagnosis (paper
+//! eq. 19–22, SPEC §4) of the estimator's R̂ (and K̂_E), on screen and in a
+//! file.
+//!
+//! ```text
+//! board ──▶ acquisition ──Frame──▶ estimator ──Estimate──▶ classifier ──Diagnosis──▶ fdi/<instance>/diagnosis
+//!                 └──────────────LinkHealth─────────────────────┘  └──▶ dashboard / plain lines, diagnosis log CSV
+//! ```
+//!
+//! The last process of the pipeline. It subscribes `fdi/<instance>/estimates`
+//! and `fdi/<instance>/link`, and publishes one [`shared::Diagnosis`] per
+//! estimate on `fdi/<instance>/diagnosis`, with the estimate's stamps plus
+//! its own. It depends on no other process crate, only on [`shared`].
+//!
+//! Principal types:
+//! - [`GaussianBayes`]: the classifier over `D` features, const-generic, on
+//!   the stack; [`Classification`]: discriminants (eq. 22), posteriors
+//!   (eq. 20, by log-sum-exp) and squared Mahalanobis distances.
+//! - [`Model`]: features, classes, means, covariances, priors — from a TOML
+//!   model file ([`model`] documents the format) or built in
+//!   ([`Model::paper`], Table 4 on R).
+//! - [`Hysteresis`]: a class is reported only once it has held for a number
+//!   of consecutive estimates; before that [`shared::CLASS_NONE`].
+//! - [`Diagnoser`]: [`shared::Estimate`] → [`shared::Diagnosis`]: model,
+//!   unknown bound ([`chi2_quantile`]), hysteresis.
+//! - [`DiagnosisLog`]: the crash-safe CSV log ([`diagnosis_log`] documents
+//!   the columns).
+//! - [`Monitor`] and [`dashboard::render`]: what the screen shows.
+//! - [`Settings`] from [`ClassifierConfig`] (the `[classifier]` table) and
+//!   [`Overrides`] (the flags), then [`run`]: the process.
+//! - [`train()`] and [`classify_file`]: the `train` and `classify` subcommands.
+#![warn(missing_docs)]
+
+mod bayes;
+mod chi2;
+mod config;
+mod csvio;
+mod diagnoser;
+pub mod diagnosis_log;
+mod error;
+mod fmt;
+mod hysteresis;
+pub mod logging;
+pub mod model;
+mod offline;
+mod screen;
+mod service;
+mod train;
+
+pub use bayes::{ClassSpec, Classification, GaussianBayes};
+pub use chi2::{chi2_cdf, chi2_quantile};
+pub use config::{ClassifierConfig, Overrides, ScreenMode, Settings, SettingsError};
+pub use csvio::CsvReader;
+pub use diagnoser::Diagnoser;
+pub use diagnosis_log::{DiagnosisLog, OpenReport};
+pub use error::{ClassDefect, CsvError, LogError, ModelError, OfflineError, RunError, TrainError};
+pub use fmt::class_label;
+pub use hysteresis::{DEFAULT_HOLD, Hysteresis};
+pub use model::{ClassEntry, ClassView, Feature, Model};
+pub use offline::{classify_file, classify_stream};
+pub use screen::{Counters, History, Monitor, Percentiles, View, dashboard};
+pub use service::{RunSummary, run};
+pub use train::{Priors, train, train_from_reader};

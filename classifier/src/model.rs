@@ -13,12 +13,13 @@
 //! # one [[class]] per class, numbered 0, 1, … in file order (at most 8)
 //! [[class]]
 //! name = "fault free"          # optional, for the screen
-//! prior = 0.5                  # optional: all or none; none = equal priors
+//! prior = 0.5                  # optional, for all classes or none (equal priors)
 //! mean = [2.1819, 0.0295]      # d values
 //! covariance = [[8.6493e-4, 0.0], [0.0, 7.6052e-9]]   # d × d, symmetric positive definite
 //! samples = 20000              # optional, informational (written by `train`)
 //!
 //! [[class]]
+//! prior = 0.5
 //! mean = [2.3264, 0.0297]
 //! covariance = [[6.4188e-4, 0.0], [0.0, 5.8079e-9]]
 //! ```
@@ -34,7 +35,7 @@ use crate::error::{ClassDefect, ModelError};
 /// A feature the estimator provides.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Feature {
-    /// R̂ [Ω], column `r_ohm`.
+    /// R̂ \[Ω\], column `r_ohm`.
     R,
     /// K̂_E [V/rpm], column `ke_v_per_rpm`.
     Ke,
@@ -74,14 +75,21 @@ impl Feature {
     }
 }
 
-/// The numbers of the paper's Table 4 on R (SPEC §4): mean [Ω], σ² [Ω²].
-pub const PAPER_TABLE4_R: [(f64, f64); 5] =
-    [(2.1819, 8.6493e-4), (2.3264, 6.4188e-4), (2.4658, 1.3e-3), (2.5920, 6.0077e-4), (3.1124, 2.6e-3)];
+/// The numbers of the paper's Table 4 on R (SPEC §4): mean \[Ω\], σ² \[Ω²\].
+pub const PAPER_TABLE4_R: [(f64, f64); 5] = [
+    (2.1819, 8.6493e-4),
+    (2.3264, 6.4188e-4),
+    (2.4658, 1.3e-3),
+    (2.5920, 6.0077e-4),
+    (3.1124, 2.6e-3),
+];
 
 /// The paper's class names (SPEC §4).
 pub const PAPER_CLASS_NAMES: [&str; 5] =
     ["fault free", "+2 Ω on a phase", "+4 Ω on a phase", "+1 kg load", "+2 kg load"];
 
+// Built once per process and never moved on the hot path: no point boxing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 enum Inner {
     D1(GaussianBayes<1>),
@@ -247,7 +255,9 @@ impl Model {
         }
         let equal = 1.0 / entries.len() as f64;
         let class_err = |(class, defect): (Option<usize>, ClassDefect)| match class {
-            Some(i) => ModelError::Class { model: name.to_owned(), class: i, name: label(i), defect },
+            Some(i) => {
+                ModelError::Class { model: name.to_owned(), class: i, name: label(i), defect }
+            }
             None => ModelError::Classes { model: name.to_owned(), defect },
         };
         let inner = if d == 1 {
@@ -391,6 +401,22 @@ fn shape(m: &[Vec<f64>]) -> String {
 mod tests {
     use super::*;
     use shared::CLASS_UNKNOWN;
+
+    #[test]
+    fn documented_example_parses() {
+        let doc: String = include_str!("model.rs")
+            .lines()
+            .skip_while(|l| !l.starts_with("//! ```toml"))
+            .skip(1)
+            .take_while(|l| !l.starts_with("//! ```"))
+            .map(|l| format!("{}\n", l.trim_start_matches("//!").trim_start()))
+            .collect();
+        let sut = Model::from_toml(&doc, "doc").unwrap();
+        assert_eq!((sut.dim(), sut.n_classes()), (2, 2));
+        assert_eq!(sut.class_name(0), "fault free");
+        assert_eq!(sut.class_name(1), "class 1");
+        assert_eq!(sut.description(), Some("trained on bench run 7"));
+    }
 
     #[test]
     fn table4_means_get_their_own_classes() {

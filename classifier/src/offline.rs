@@ -92,7 +92,8 @@ pub fn classify_file(
     hold: Option<u32>,
 ) -> Result<u64, OfflineError> {
     let name = input.display().to_string();
-    let f = std::fs::File::open(input).map_err(|source| CsvError::Io { file: name.clone(), source })?;
+    let f =
+        std::fs::File::open(input).map_err(|source| CsvError::Io { file: name.clone(), source })?;
     let o = std::fs::File::create(output)
         .map_err(|source| OfflineError::Write { path: output.to_owned(), source })?;
     let mut w = std::io::BufWriter::new(o);
@@ -108,9 +109,16 @@ mod tests {
         let model = Model::paper();
         let input = "seq,r_ohm\n0,2.1819\n1,2.3264\n2,9.0\n";
         let mut out = Vec::new();
-        let rows =
-            classify_stream(&model, input.as_bytes(), "in.csv", &mut out, Path::new("o"), 10.828, Some(1))
-                .unwrap();
+        let rows = classify_stream(
+            &model,
+            input.as_bytes(),
+            "in.csv",
+            &mut out,
+            Path::new("o"),
+            10.828,
+            Some(1),
+        )
+        .unwrap();
         assert_eq!(rows, 3);
         let text = String::from_utf8(out).unwrap();
         let lines: Vec<&str> = text.lines().collect();

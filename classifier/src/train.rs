@@ -29,6 +29,8 @@ struct Moments {
 }
 
 impl Moments {
+    // Index loops read as the matrix algebra they are.
+    #[allow(clippy::needless_range_loop)]
     fn push(&mut self, x: [f64; 2], d: usize) {
         self.n += 1;
         let n = self.n as f64;
@@ -104,13 +106,10 @@ pub fn train_from_reader<R: BufRead>(
         .iter()
         .map(|m| {
             let dof = (m.n - 1) as f64;
-            let mut cov = vec![vec![0.0; d]; d];
-            for a in 0..d {
-                for b in 0..d {
-                    // symmetrise against rounding in the Welford update
-                    cov[a][b] = 0.5 * (m.m2[a][b] + m.m2[b][a]) / dof;
-                }
-            }
+            // symmetrised against rounding in the Welford update
+            let cov: Vec<Vec<f64>> = (0..d)
+                .map(|a| (0..d).map(|b| 0.5 * (m.m2[a][b] + m.m2[b][a]) / dof).collect())
+                .collect();
             ClassEntry {
                 name: None,
                 prior: Some(match priors {
@@ -134,7 +133,8 @@ pub fn train(
     priors: Priors,
 ) -> Result<Model, TrainError> {
     let name = input.display().to_string();
-    let f = std::fs::File::open(input).map_err(|source| CsvError::Io { file: name.clone(), source })?;
+    let f =
+        std::fs::File::open(input).map_err(|source| CsvError::Io { file: name.clone(), source })?;
     let model = train_from_reader(std::io::BufReader::new(f), &name, features, priors)?;
     std::fs::write(output, model.to_toml())
         .map_err(|source| TrainError::Write { path: output.to_owned(), source })?;
@@ -184,9 +184,10 @@ mod tests {
     #[test]
     fn constant_feature_is_a_singular_class_named_in_the_error() {
         let csv = "class,r_ohm,ke_v_per_rpm\n0,2.1,0.03\n0,2.2,0.031\n0,2.15,0.029\n1,2.5,0.03\n1,2.6,0.03\n1,2.7,0.03\n";
-        let e = train_from_reader(csv.as_bytes(), "t.csv", &[Feature::R, Feature::Ke], Priors::Equal)
-            .unwrap_err()
-            .to_string();
+        let e =
+            train_from_reader(csv.as_bytes(), "t.csv", &[Feature::R, Feature::Ke], Priors::Equal)
+                .unwrap_err()
+                .to_string();
         assert!(e.contains("class 1") && e.contains("not positive definite"), "{e}");
     }
 

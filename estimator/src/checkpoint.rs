@@ -1,27 +1,7 @@
 //! θ̂, P and the excitation window on disk, so that a restarted estimator
 //! resumes instead of spending the paper's 200 s converging again.
 //!
-//! [`Checkpoint`] is a short text file, one `key values…` line each, ending
-//! in an FNV-1a 64 checksum of everything before that line:
-//!
-//! ```text
-//! fdi-estimator-checkpoint v1
-//! params 2
-//! forgetting_factor 9.999e-1
-//! lifetime_updates 123456
-//! last_seq 123999
-//! theta 2.1819e0 4.0123e-2
-//! p 1.2e-5 -3.4e-8 -3.4e-8 5.6e-10
-//! window 4.1e3 9.9e5 9.9e5 2.4e8
-//! fnv1a64 8c3f0a1b2c3d4e5f
-//! ```
-//!
-//! Numbers are Rust's shortest round-trip `{:e}` form, matrices row-major,
-//! `last_seq` is `none` before the first frame. [`Checkpoint::save`] writes
-//! a temporary file beside the target, fsyncs it, renames it over the
-//! target and fsyncs the directory, so a crash at any instant leaves either
-//! the old or the new complete file; [`Checkpoint::load`] checks the
-//! checksum and every value, so a damaged file is refused, never half used.
+//! The format is described on [`Checkpoint`].
 //!
 //! [`CheckpointWriter`] does the writing on its own thread, off the frame
 //! loop (fsync can take milliseconds).
@@ -43,7 +23,9 @@ const MAGIC: &str = "fdi-estimator-checkpoint v1";
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     /// A file operation failed.
-    #[error("checkpoint {path}: cannot {op} ({source}); check the directory exists and is writable")]
+    #[error(
+        "checkpoint {path}: cannot {op} ({source}); check the directory exists and is writable"
+    )]
     Io {
         /// The file (or its temporary or directory).
         path: PathBuf,
@@ -63,6 +45,28 @@ pub enum CheckpointError {
 }
 
 /// What a restarted estimator resumes from.
+///
+/// On disk it is a short text file, one `key values…` line each, ending
+/// in an FNV-1a 64 checksum of everything before that line:
+///
+/// ```text
+/// fdi-estimator-checkpoint v1
+/// params 2
+/// forgetting_factor 9.999e-1
+/// lifetime_updates 123456
+/// last_seq 123999
+/// theta 2.1819e0 4.0123e-2
+/// p 1.2e-5 -3.4e-8 -3.4e-8 5.6e-10
+/// window 4.1e3 9.9e5 9.9e5 2.4e8
+/// fnv1a64 8c3f0a1b2c3d4e5f
+/// ```
+///
+/// Numbers are Rust's shortest round-trip `{:e}` form, matrices row-major,
+/// `last_seq` is `none` before the first frame. [`Checkpoint::save`] writes
+/// a temporary file beside the target, fsyncs it, renames it over the
+/// target and fsyncs the directory, so a crash at any instant leaves either
+/// the old or the new complete file; [`Checkpoint::load`] checks the
+/// checksum and every value, so a damaged file is refused, never half used.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Checkpoint<const N: usize> {
     /// λ the state was made with (a different λ now is allowed, and logged).
@@ -168,7 +172,8 @@ impl<const N: usize> Checkpoint<N> {
         let number = |key: &str, w: &str| -> Result<f64, CheckpointError> {
             w.parse::<f64>().map_err(|_| invalid(format!("`{key}`: {w:?} is not a number")))
         };
-        let lambda = number("forgetting_factor", &one("forgetting_factor", field("forgetting_factor")?)?)?;
+        let lambda =
+            number("forgetting_factor", &one("forgetting_factor", field("forgetting_factor")?)?)?;
         let updates = one("lifetime_updates", field("lifetime_updates")?)?;
         let lifetime_updates = updates
             .parse::<u64>()
@@ -266,7 +271,8 @@ pub struct CheckpointWriter<const N: usize> {
 impl<const N: usize> CheckpointWriter<N> {
     /// Starts the thread that writes to `path`.
     pub fn spawn(path: PathBuf) -> io::Result<Self> {
-        let shared: Shared<N> = Arc::new((Mutex::new(Slot { pending: None, stop: false }), Condvar::new()));
+        let shared: Shared<N> =
+            Arc::new((Mutex::new(Slot { pending: None, stop: false }), Condvar::new()));
         let theirs = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("checkpoint".into())

@@ -40,7 +40,7 @@ use crate::rls::RlsSettings;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MotorConfig {
-    /// Supply voltage V_supply [V]. By default, 24.
+    /// Supply voltage V_supply (V). By default, 24.
     pub v_supply: f64,
 }
 
@@ -62,7 +62,7 @@ pub struct EstimatorConfig {
     pub theta0: [f64; 2],
     /// Excitation below which updates are withheld. By default, 1e-6.
     pub min_excitation: f64,
-    /// Excitation window [frames]. By default, 500.
+    /// Excitation window (frames). By default, 500.
     pub excitation_window: f64,
     /// Floor on φᵀPφ. By default, 1e-9.
     pub min_information: f64,
@@ -70,14 +70,14 @@ pub struct EstimatorConfig {
     pub max_trace: Option<f64>,
     /// Minimum duty for a frame to be used. By default, 0.05.
     pub pwm_min: f64,
-    /// Frame period [ms]. By default, 20.
+    /// Frame period (ms). By default, 20.
     pub period_ms: u64,
-    /// How late a frame may be before its period counts as a miss [ms]. By
+    /// How late a frame may be before its period counts as a miss (ms). By
     /// default, 10.
     pub deadline_tolerance_ms: u64,
     /// Checkpoint file. By default, none (no checkpoint).
     pub checkpoint: Option<PathBuf>,
-    /// Checkpoint interval [ms]. By default, 5000.
+    /// Checkpoint interval (ms). By default, 5000.
     pub checkpoint_interval_ms: u64,
     /// `[estimator.realtime]`. By default, nothing asked.
     pub realtime: Realtime,
@@ -141,10 +141,9 @@ impl Config {
     /// Period, deadline tolerance and checkpoint interval.
     pub fn timing(&self) -> Result<Timing, SettingsError> {
         let e = &self.estimator;
-        for (name, ms) in [
-            ("period_ms", e.period_ms),
-            ("checkpoint_interval_ms", e.checkpoint_interval_ms),
-        ] {
+        for (name, ms) in
+            [("period_ms", e.period_ms), ("checkpoint_interval_ms", e.checkpoint_interval_ms)]
+        {
             if ms == 0 {
                 return Err(SettingsError::Duration(name));
             }
@@ -212,9 +211,8 @@ mod tests {
 
     #[test]
     fn validate_names_the_bad_key() {
-        let file =
-            ConfigFile::parse(Path::new("x.toml"), "[estimator]\nforgetting_factor = 1.5\n")
-                .unwrap();
+        let file = ConfigFile::parse(Path::new("x.toml"), "[estimator]\nforgetting_factor = 1.5\n")
+            .unwrap();
         let e = Config::from_file(&file).unwrap().validate().unwrap_err().to_string();
         assert!(e.contains("[estimator]") && e.contains("forgetting factor"), "{e}");
         let file = ConfigFile::parse(Path::new("x.toml"), "[motor]\nv_supply = -1.0\n").unwrap();

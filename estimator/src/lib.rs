@@ -1,1 +1,41 @@
-//! Estimator (in progress).
+//! The estimator: fixed-period recursive least squares of the motor's R and
+//! K_E (paper eq. 16–18, SPEC §3), one estimate per frame.
+//!
+//! ```text
+//! acquisition ──Frame──▶ [ estimator ] ──Estimate──▶ classifier
+//!   fdi/<instance>/frames              fdi/<instance>/estimates
+//! ```
+//!
+//! - [`Rls`]: RLS over `N` parameters on nalgebra static matrices, with
+//!   forgetting and guards (excitation, positive definite P, bounded trace,
+//!   reset), made from [`RlsSettings`] or [`RlsBuilder`].
+//! - [`MotorEstimator`]: the process model v̄ = R·ī + K_E·ω around an
+//!   `Rls<2>`; [`Frame`](shared::Frame) in, [`Estimate`](shared::Estimate)
+//!   out, with the [`EstimatorCounters`](shared::EstimatorCounters).
+//! - [`Checkpoint`] / [`CheckpointWriter`]: θ̂ and P on disk, written
+//!   atomically, so a restart resumes.
+//! - [`run`]: the `estimator` process (iceoryx2 WaitSet with a deadline per
+//!   period); [`replay_files`]: the same estimator over a CSV recording.
+//! - [`Config`]: the `[estimator]` and `[motor]` tables of the config file.
+//!
+//! Log levels (tracing, to stderr): error = fatal or data lost, warn =
+//! degraded but running, info = lifecycle, debug = periodic stats, trace =
+//! per frame.
+#![warn(missing_docs)]
+
+mod checkpoint;
+mod config;
+mod model;
+mod replay;
+mod rls;
+mod run;
+
+pub use checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, temporary_path, write_atomic};
+pub use config::{Config, EstimatorConfig, MotorConfig, Timing};
+pub use model::{ModelSettings, MotorEstimator, Observation, SettingsError};
+pub use replay::{INPUT_HEADER, OUTPUT_HEADER, ReplayError, ReplaySummary, replay, replay_files};
+pub use rls::{
+    Outcome, Rls, RlsBuilder, RlsCounters, RlsSettings, RlsSettingsError, RlsState, RlsStateError,
+    UpdateReport,
+};
+pub use run::{RunError, RunOptions, RunSummary, resume_or_fresh, run};

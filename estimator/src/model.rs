@@ -13,7 +13,7 @@ use crate::rls::{Outcome, Rls, RlsSettings, RlsSettingsError, RlsStateError};
 /// Facts of the motor and the frame stream that the model needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModelSettings {
-    /// Supply voltage V_supply [V]: v̄ = pwm·V_supply. By default, 24.
+    /// Supply voltage V_supply (V): v̄ = pwm·V_supply. By default, 24.
     pub v_supply: f64,
     /// Frames with a duty below this are skipped and counted (ī = i_b/pwm is
     /// meaningless near pwm = 0). By default, 0.05.
@@ -61,11 +61,11 @@ impl ModelSettings {
 pub struct Observation {
     /// Acquisition's sequence number.
     pub seq: u64,
-    /// Bridge current i_b [A].
+    /// Bridge current i_b (A).
     pub ib_a: f64,
     /// PWM duty, 0–1.
     pub pwm: f64,
-    /// Rotor speed [rpm].
+    /// Rotor speed (rpm).
     pub rpm: f64,
 }
 
@@ -120,8 +120,7 @@ impl MotorEstimator {
         self.next_seq = Some(obs.seq.saturating_add(1));
 
         let mut estimate = Estimate { seq: obs.seq, ..Estimate::default() };
-        // `!(a >= b)` so that a NaN duty is skipped too.
-        if !(obs.pwm >= self.model.pwm_min) || obs.pwm <= 0.0 {
+        if obs.pwm.is_nan() || obs.pwm < self.model.pwm_min || obs.pwm <= 0.0 {
             self.counters.skipped_low_pwm += 1;
             estimate.excitation = self.rls.excitation();
         } else {

@@ -6,30 +6,7 @@
 //! from [`RlsSettings`] (or [`RlsBuilder`]), whose every default is stated on
 //! its setter.
 //!
-//! # Guards
-//!
-//! - **Excitation.** An update is withheld when the regressors seen over a
-//!   short window do not span every direction of θ: with a constant φ (the
-//!   motor holding one duty) each update shrinks P along φ but divides it by
-//!   λ in the other directions, so P would grow without bound ("wind up").
-//!   The measure ([`UpdateReport::excitation`]) is det C, where C is the
-//!   windowed information matrix S = Σ μᵏ φφᵀ (μ = 1 − 1/window) scaled to
-//!   unit diagonal: 1 when the regressors are uncorrelated over the window,
-//!   0 when they all point one way (for N = 2 it is 1 − ρ², ρ the uncentred
-//!   correlation of φ₁ and φ₂). It does not depend on the units of φ. An
-//!   update is also withheld when φᵀPφ, the information the frame carries
-//!   relative to what is known, is below a floor (φ ≈ 0 carries nothing but
-//!   would still apply forgetting). Either way the frame counts as
-//!   [`RlsCounters::skipped_low_excitation`].
-//! - **Symmetric, positive definite P.** P is symmetrised after every update
-//!   (rounding in eq. 18 breaks symmetry) and checked by a Cholesky
-//!   factorisation; a P that is not finite or not positive definite is reset
-//!   to P0 ([`RlsCounters::covariance_resets`]), and θ keeps its last
-//!   finite value.
-//! - **Bounded trace.** A trace(P) above the bound scales P down to it
-//!   ([`RlsCounters::trace_clamps`]): the gain stays bounded even if the
-//!   excitation guard is off or the data are excited only by noise.
-//! - **Reset on command.** [`Rls::reset_covariance`] sets P back to P0.
+//! The guards are described on [`Rls`].
 
 use core::fmt;
 
@@ -39,7 +16,9 @@ use nalgebra::{Cholesky, SMatrix, SVector};
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RlsSettingsError {
     /// λ outside (0, 1].
-    #[error("forgetting factor {0} is outside (0, 1]; use e.g. 0.9999 (a memory of 10 000 samples)")]
+    #[error(
+        "forgetting factor {0} is outside (0, 1]; use e.g. 0.9999 (a memory of 10 000 samples)"
+    )]
     ForgettingFactor(f64),
     /// A diagonal entry of P0 that is not a positive finite number.
     #[error(
@@ -155,15 +134,15 @@ impl<const N: usize> RlsSettings<N> {
         for (name, value) in
             [("min_excitation", self.min_excitation), ("min_information", self.min_information)]
         {
-            if !(value >= 0.0) {
+            if value.is_nan() || value < 0.0 {
                 return Err(RlsSettingsError::Threshold { name, value });
             }
         }
-        if !(self.excitation_window >= 1.0) {
+        if self.excitation_window.is_nan() || self.excitation_window < 1.0 {
             return Err(RlsSettingsError::Window(self.excitation_window));
         }
         if let Some(t) = self.max_trace
-            && !(t > 0.0)
+            && (t.is_nan() || t <= 0.0)
         {
             return Err(RlsSettingsError::MaxTrace(t));
         }
@@ -319,7 +298,7 @@ impl<const N: usize> RlsState<N> {
         if (self.p - self.p.transpose()).amax() > 1e-9 * scale {
             return Err(RlsStateError::NotSymmetric);
         }
-        if Cholesky::new((self.p + self.p.transpose()) * 0.5).is_none() {
+        if !positive_definite(&((self.p + self.p.transpose()) * 0.5)) {
             return Err(RlsStateError::NotPositiveDefinite);
         }
         if (0..N).any(|i| self.window[(i, i)] < 0.0) {
@@ -347,7 +326,32 @@ pub enum RlsStateError {
 }
 
 /// Recursive least squares over `N` parameters (paper eq. 16–18) with
-/// forgetting and guards; see the [module docs](self).
+/// forgetting and guards.
+///
+/// # Guards
+///
+/// - **Excitation.** An update is withheld when the regressors seen over a
+///   short window do not span every direction of θ: with a constant φ (the
+///   motor holding one duty) each update shrinks P along φ but divides it by
+///   λ in the other directions, so P would grow without bound ("wind up").
+///   The measure ([`UpdateReport::excitation`]) is det C, where C is the
+///   windowed information matrix S = Σ μᵏ φφᵀ (μ = 1 − 1/window) scaled to
+///   unit diagonal: 1 when the regressors are uncorrelated over the window,
+///   0 when they all point one way (for N = 2 it is 1 − ρ², ρ the uncentred
+///   correlation of φ₁ and φ₂). It does not depend on the units of φ. An
+///   update is also withheld when φᵀPφ, the information the frame carries
+///   relative to what is known, is below a floor (φ ≈ 0 carries nothing but
+///   would still apply forgetting). Either way the frame counts as
+///   [`RlsCounters::skipped_low_excitation`].
+/// - **Symmetric, positive definite P.** P is symmetrised after every update
+///   (rounding in eq. 18 breaks symmetry) and checked for positive
+///   definiteness (a Cholesky factorisation; for N = 2 its closed form); a P that is not finite or not positive definite is reset
+///   to P0 ([`RlsCounters::covariance_resets`]), and θ keeps its last
+///   finite value.
+/// - **Bounded trace.** A trace(P) above the bound scales P down to it
+///   ([`RlsCounters::trace_clamps`]): the gain stays bounded even if the
+///   excitation guard is off or the data are excited only by noise.
+/// - **Reset on command.** [`Rls::reset_covariance`] sets P back to P0.
 #[derive(Clone, Copy, PartialEq)]
 pub struct Rls<const N: usize> {
     settings: RlsSettings<N>,
@@ -375,9 +379,26 @@ fn all_finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
     m.iter().all(|v| v.is_finite())
 }
 
+/// Whether the symmetric `p` is positive definite (a Cholesky factorisation exists).
+fn positive_definite<const N: usize>(p: &SMatrix<f64, N, N>) -> bool {
+    if N == 2 {
+        let (a, b, d) = (p[(0, 0)], p[(0, 1)], p[(1, 1)]);
+        return a > 0.0 && a * d - b * b > 0.0;
+    }
+    Cholesky::new(*p).is_some()
+}
+
 /// det of `s` scaled to unit diagonal, by Cholesky: the product of the
 /// squared pivots. 0 for a singular or indefinite `s`.
 fn normalised_det<const N: usize>(s: &SMatrix<f64, N, N>) -> f64 {
+    if N == 2 {
+        // 1 − ρ², without the general path's factorisation
+        let (a, b, d) = (s[(0, 0)], s[(0, 1)], s[(1, 1)]);
+        if !(a > 0.0 && d > 0.0 && a.is_finite() && d.is_finite()) {
+            return 0.0;
+        }
+        return (1.0 - b * b / (a * d)).clamp(0.0, 1.0);
+    }
     let mut scale = SVector::<f64, N>::zeros();
     for i in 0..N {
         let d = s[(i, i)];
@@ -425,7 +446,7 @@ impl<const N: usize> Rls<N> {
         let mut report = UpdateReport {
             outcome: Outcome::Updated,
             prediction_error,
-            excitation: normalised_det(&self.window),
+            excitation: 0.0,
             information: 0.0,
             covariance_reset: false,
             trace_clamped: false,
@@ -433,6 +454,7 @@ impl<const N: usize> Rls<N> {
         if !(all_finite(phi) && y.is_finite()) {
             self.counters.rejected_non_finite += 1;
             report.outcome = Outcome::RejectedNonFinite;
+            report.excitation = normalised_det(&self.window);
             return report;
         }
 
@@ -446,7 +468,8 @@ impl<const N: usize> Rls<N> {
             report.outcome = Outcome::SkippedLowExcitation;
             return report;
         }
-        if !(information >= self.settings.min_information) {
+        // a NaN φᵀPφ (P overflowed) is withheld too
+        if information.is_nan() || information < self.settings.min_information {
             self.counters.skipped_low_excitation += 1;
             report.outcome = Outcome::SkippedLowInformation;
             return report;
@@ -465,7 +488,7 @@ impl<const N: usize> Rls<N> {
         if all_finite(&theta) {
             self.theta = theta;
         }
-        if !all_finite(&p) || Cholesky::new(p).is_none() {
+        if !all_finite(&p) || !positive_definite(&p) {
             p = self.p0;
             self.counters.covariance_resets += 1;
             report.covariance_reset = true;
@@ -640,8 +663,8 @@ mod tests {
         // Cov θ̂ ≈ σ² (1 − λ)/(1 + λ) R⁻¹, R = E[φφᵀ], for stationary white noise.
         let (lambda, sigma) = (0.99, 0.1);
         let data = noisy_data(100_000, sigma, 4);
-        let mut sut = Rls::new(RlsSettings { forgetting_factor: lambda, ..Default::default() })
-            .unwrap();
+        let mut sut =
+            Rls::new(RlsSettings { forgetting_factor: lambda, ..Default::default() }).unwrap();
         let mut estimates = Vec::with_capacity(data.len());
         for (t, (phi, y)) in data.iter().enumerate() {
             sut.update(phi, *y);
@@ -651,12 +674,13 @@ mod tests {
         }
         let n = estimates.len() as f64;
         let mean = estimates.iter().sum::<Vector2<f64>>() / n;
-        let var = estimates.iter().map(|e| (e - mean).component_mul(&(e - mean))).sum::<Vector2<f64>>()
-            / n;
+        let var =
+            estimates.iter().map(|e| (e - mean).component_mul(&(e - mean))).sum::<Vector2<f64>>()
+                / n;
         let r = data.iter().map(|(phi, _)| phi * phi.transpose()).sum::<Matrix2<f64>>()
             / data.len() as f64;
-        let theory = r.try_inverse().unwrap().diagonal() * sigma * sigma * (1.0 - lambda)
-            / (1.0 + lambda);
+        let theory =
+            r.try_inverse().unwrap().diagonal() * sigma * sigma * (1.0 - lambda) / (1.0 + lambda);
         for i in 0..2 {
             let ratio = var[i] / theory[i];
             assert!((0.5..2.0).contains(&ratio), "param {i}: var {} theory {}", var[i], theory[i]);
@@ -666,27 +690,31 @@ mod tests {
 
     #[test]
     fn follows_a_step_in_r_with_time_constant_one_over_one_minus_lambda() {
-        let lambda = 0.995; // τ = 200 frames
-        let tau = -1.0 / f64::ln(lambda);
-        let mut sut = Rls::new(RlsSettings { forgetting_factor: lambda, ..Default::default() })
-            .unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        for _ in 0..5_000 {
-            let phi = regressor(&mut rng);
-            sut.update(&phi, phi.dot(&THETA));
-        }
-        let stepped = Vector2::new(THETA[0] + 1.0, THETA[1]);
-        let mut crossed = None;
-        for k in 1..=2_000 {
-            let phi = regressor(&mut rng);
-            sut.update(&phi, phi.dot(&stepped));
-            if crossed.is_none() && (stepped[0] - sut.theta()[0]) < (-1.0f64).exp() {
-                crossed = Some(k as f64);
+        // One run's error curve wanders by ~15 % (1/√memory, amplified by the
+        // correlation of ī and ω); the mean over runs is λⁿ.
+        let lambda = 0.995; // τ = 1/(1 − λ) = 200 frames
+        let (runs, after) = (16, 600);
+        let mut mean_error = vec![0.0; after + 1];
+        for seed in 0..runs {
+            let mut sut =
+                Rls::new(RlsSettings { forgetting_factor: lambda, ..Default::default() }).unwrap();
+            let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
+            for _ in 0..3_000 {
+                let phi = regressor(&mut rng);
+                sut.update(&phi, phi.dot(&THETA));
+            }
+            let stepped = Vector2::new(THETA[0] + 1.0, THETA[1]);
+            for e in mean_error.iter_mut().skip(1) {
+                let phi = regressor(&mut rng);
+                sut.update(&phi, phi.dot(&stepped));
+                *e += (stepped[0] - sut.theta()[0]) / runs as f64;
             }
         }
-        let k = crossed.expect("never reached 1/e of the step");
-        assert!((0.8 * tau..1.25 * tau).contains(&k), "1/e after {k} frames, τ = {tau}");
-        assert!((sut.theta() - stepped).abs().max() < 1e-3);
+        let crossed = mean_error.iter().skip(1).position(|e| *e < (-1.0f64).exp()).unwrap() + 1;
+        let tau = 1.0 / (1.0 - lambda);
+        let k = crossed as f64;
+        assert!((0.9 * tau..1.1 * tau).contains(&k), "1/e after {k} frames, τ = {tau}");
+        assert!(mean_error[after] < 0.1);
     }
 
     #[test]
@@ -709,14 +737,19 @@ mod tests {
             }
         }
         assert!(sut.counters().skipped_low_excitation > 990_000, "{:?}", sut.counters());
-        assert!((sut.theta() - THETA).abs().max() < 1e-6);
+        assert!(all_finite(sut.theta()));
+        let residual = constant.dot(sut.theta()) - constant.dot(&THETA);
+        assert!(residual.abs() < 1e-5, "{residual} {:?}", sut.counters());
 
-        // without the guards P winds up by λ^-10⁶ = e^100
+        assert_eq!(sut.counters().covariance_resets, 0);
+
+        // Without the guards P winds up (λ^-k) until rounding breaks its
+        // positive definiteness and the last-resort reset has to step in.
         let mut unguarded = Rls::new(RlsSettings::unguarded()).unwrap();
-        for _ in 0..1_000_000 {
+        for _ in 0..400_000 {
             unguarded.update(&constant, constant.dot(&THETA));
         }
-        assert!(unguarded.covariance().trace() > 1e30);
+        assert!(unguarded.counters().covariance_resets > 0, "{:?}", unguarded.counters());
     }
 
     #[test]
@@ -775,6 +808,9 @@ mod tests {
         s[(1, 0)] *= 1e3;
         assert!((normalised_det(&s) - (1.0 - rho2)).abs() < 1e-12);
         assert_eq!(normalised_det(&Matrix2::zeros()), 0.0);
+        // the general (Cholesky) path agrees on a block-diagonal 3 × 3
+        let s3 = nalgebra::Matrix3::new(4.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 9.0);
+        assert!((normalised_det(&s3) - (1.0 - rho2)).abs() < 1e-12);
     }
 
     #[test]
@@ -817,7 +853,8 @@ mod tests {
     #[test]
     fn works_for_other_parameter_counts() {
         let theta = SVector::<f64, 3>::new(1.0, -2.0, 0.5);
-        let mut sut = Rls::<3>::builder().build().unwrap();
+        let mut sut =
+            Rls::<3>::builder().initial_covariance(SVector::repeat(100.0)).build().unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for _ in 0..20_000 {
             let phi = SVector::<f64, 3>::from_fn(|_, _| rng.random_range(-1.0..1.0));

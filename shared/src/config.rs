@@ -65,9 +65,8 @@ impl ConfigFile {
 
     /// As [`ConfigFile::load`], from text; `path` only names it in errors.
     pub fn parse(path: &Path, text: &str) -> Result<Self, ConfigError> {
-        let root: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigError::Invalid {
-            path: path.to_owned(),
-            message: one_line(&e.to_string()),
+        let root: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            ConfigError::Invalid { path: path.to_owned(), message: one_line(&e.to_string()) }
         })?;
         for (key, value) in &root {
             if !TABLES.contains(&key.as_str()) {
@@ -124,7 +123,8 @@ mod tests {
 
     #[test]
     fn table_overrides_named_fields_only() {
-        let sut = ConfigFile::parse(Path::new("x.toml"), "[scaling]\nrpm_per_count = 8.0\n").unwrap();
+        let sut =
+            ConfigFile::parse(Path::new("x.toml"), "[scaling]\nrpm_per_count = 8.0\n").unwrap();
         let s: Scaling = sut.table("scaling").unwrap();
         assert_eq!(s.rpm_per_count, 8.0);
         assert_eq!(s.bridge_amps_per_code, 0.01);

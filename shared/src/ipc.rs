@@ -21,8 +21,18 @@ use iceoryx2::sample::Sample;
 pub const DEFAULT_INSTANCE: &str = "motor0";
 
 /// Samples a subscriber can hold before the publisher discards (real time)
-/// or waits (lossless): 256 frames, 5.1 s at 20 ms.
-pub const SUBSCRIBER_BUFFER: usize = 256;
+/// or waits (lossless): 1024 frames, 20 s at 20 ms.
+///
+/// It also bounds a start-up race of iceoryx2: a subscriber is attached to
+/// a new publisher only by its next `receive`, and until then a lossless
+/// publisher that fills the buffer discards instead of waiting. Listeners
+/// are therefore woken when a publisher's notifier is created
+/// ([`EVENT_PUBLISHER_CREATED`]), and every loop receives on each wake-up.
+pub const SUBSCRIBER_BUFFER: usize = 1024;
+
+/// Event id sent when a publisher's notifier is created: subscribers wake
+/// and attach before data flows.
+pub const EVENT_PUBLISHER_CREATED: usize = 1;
 
 /// The topics of one instance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -110,7 +120,12 @@ fn err(what: &str, name: &str, e: impl fmt::Debug) -> IpcError {
 /// A node named `name` with iceoryx2's built-in defaults (no config file is
 /// looked up, so none is warned about) and iceoryx2's own signal handling
 /// off: [`crate::shutdown`] handles SIGINT / SIGTERM.
+///
+/// iceoryx2's own log is set to errors only (it warns about a missing
+/// config file on some paths that ignore the config given here);
+/// `IOX2_LOG_LEVEL` (trace, debug, info, warn, error, fatal) overrides.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
     let node_name: NodeName = name.try_into().map_err(|e| err("node name", name, e))?;
     NodeBuilder::new()
         .name(&node_name)
@@ -123,7 +138,8 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
 fn names(instance: &str, topic: Topic) -> Result<(String, ServiceName), IpcError> {
     validate_instance(instance)?;
     let name = service_name(instance, topic);
-    let service: ServiceName = name.as_str().try_into().map_err(|e| err("service name", &name, e))?;
+    let service: ServiceName =
+        name.as_str().try_into().map_err(|e| err("service name", &name, e))?;
     Ok((name, service))
 }
 
@@ -136,6 +152,7 @@ fn event_service(
         .event()
         .max_listeners(8)
         .max_notifiers(4)
+        .notifier_created_event(EventId::new(EVENT_PUBLISHER_CREATED))
         .open_or_create()
         .map_err(|e| err("open event service", name, e))
 }
@@ -144,8 +161,10 @@ fn pubsub_service<T: core::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
     service: &ServiceName,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
-{
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    IpcError,
+> {
     node.service_builder(service)
         .publish_subscribe::<T>()
         .enable_safe_overflow(false)
@@ -178,12 +197,20 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Outlet<T> {
             Delivery::RealTime => BackpressureStrategy::DiscardData,
             Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
         };
-        let publisher = pubsub_service::<T>(node, &name, &service)?
-            .publisher_builder()
-            .backpressure_strategy(strategy)
-            .max_loaned_samples(2)
-            .create()
-            .map_err(|e| err("create publisher", &name, e))?;
+        let factory = pubsub_service::<T>(node, &name, &service)?;
+        let mut builder =
+            factory.publisher_builder().backpressure_strategy(strategy).max_loaned_samples(2);
+        if delivery == Delivery::Lossless {
+            // Wait for a full subscriber, but not past a shutdown request.
+            builder = builder.set_backpressure_handler(|_: &iceoryx2::port::BackpressureInfo| {
+                if crate::shutdown::requested() {
+                    iceoryx2::port::BackpressureAction::DiscardData
+                } else {
+                    iceoryx2::port::BackpressureAction::Retry
+                }
+            });
+        }
+        let publisher = builder.create().map_err(|e| err("create publisher", &name, e))?;
         let notifier = event_service(node, &name, &service)?
             .notifier_builder()
             .create()
@@ -219,15 +246,17 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
     /// Opens (or creates) `fdi/<instance>/<topic>` for receiving.
     pub fn open(node: &Node<ipc::Service>, instance: &str, topic: Topic) -> Result<Self, IpcError> {
         let (name, service) = names(instance, topic)?;
+        // The listener first: a sample published before it exists would
+        // wait in the buffer with nobody woken for it.
+        let listener = event_service(node, &name, &service)?
+            .listener_builder()
+            .create()
+            .map_err(|e| err("create listener", &name, e))?;
         let subscriber = pubsub_service::<T>(node, &name, &service)?
             .subscriber_builder()
             .buffer_size(SUBSCRIBER_BUFFER)
             .create()
             .map_err(|e| err("create subscriber", &name, e))?;
-        let listener = event_service(node, &name, &service)?
-            .listener_builder()
-            .create()
-            .map_err(|e| err("create listener", &name, e))?;
         Ok(Self { subscriber, listener, name })
     }
 
@@ -247,6 +276,13 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
         Ok(())
     }
 
+    /// Attaches to publishers that appeared since the last call (a
+    /// `receive` does it too) without taking a sample. Returns whether
+    /// samples are waiting.
+    pub fn attach(&self) -> Result<bool, IpcError> {
+        self.subscriber.has_samples().map_err(|e| err("attach on", &self.name, e))
+    }
+
     /// Blocks until a notification arrives or `timeout` passes, then
     /// consumes all pending ones. Returns whether one arrived.
     pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
@@ -257,6 +293,7 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
         if got {
             self.drain_events()?;
         }
+        self.attach()?;
         Ok(got)
     }
 
@@ -283,7 +320,8 @@ mod tests {
         let instance = format!("unit-ipc-{}", std::process::id());
         let node = node("ipc-test").unwrap();
         let inlet = Inlet::<Frame>::open(&node, &instance, Topic::Frames).unwrap();
-        let outlet = Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::Lossless).unwrap();
+        let outlet =
+            Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::Lossless).unwrap();
         for seq in 0..10 {
             let delivered = outlet.send(Frame { seq, ..Frame::default() }).unwrap();
             assert_eq!(delivered, 1);
@@ -295,5 +333,42 @@ mod tests {
         }
         assert_eq!(got, (0..10).collect::<Vec<_>>());
         assert_eq!(outlet.name(), format!("fdi/{instance}/frames"));
+    }
+}
+
+#[cfg(test)]
+mod lossless_tests {
+    use super::*;
+    use crate::messages::Truth;
+
+    #[test]
+    fn lossless_outlet_waits_for_a_slow_inlet() {
+        let instance = format!("unit-lossless-{}", std::process::id());
+        let node = node("ipc-lossless").unwrap();
+        let inlet = Inlet::<Truth>::open(&node, &instance, Topic::Truth).unwrap();
+        let inst = instance.clone();
+        let sender = std::thread::spawn(move || {
+            let node = super::node("ipc-lossless-tx").unwrap();
+            let outlet =
+                Outlet::<Truth>::open(&node, &inst, Topic::Truth, Delivery::Lossless).unwrap();
+            for seq in 0..3000 {
+                outlet.send(Truth { seq, ..Truth::default() }).unwrap();
+            }
+        });
+        let mut got = Vec::new();
+        while got.len() < 3000 {
+            std::thread::sleep(Duration::from_millis(5));
+            while let Some(s) = inlet.receive().unwrap() {
+                got.push(s.seq);
+            }
+            if sender.is_finished() && inlet.receive().unwrap().is_none() {
+                break;
+            }
+        }
+        sender.join().unwrap();
+        while let Some(s) = inlet.receive().unwrap() {
+            got.push(s.seq);
+        }
+        assert_eq!(got, (0..3000).collect::<Vec<_>>());
     }
 }

@@ -28,7 +28,6 @@ pub mod shutdown;
 
 pub use clock::{monotonic_ns, sleep_until_ns};
 pub use config::{ConfigError, ConfigFile};
-pub use realtime::Realtime;
 pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, service_name};
 pub use messages::{
     CLASS_NONE, CLASS_UNKNOWN, Diagnosis, Estimate, EstimatorCounters, Frame, LinkHealth,
@@ -38,4 +37,5 @@ pub use protocol::{
     BAUD, COMMAND_LEN, Command, CommandDecodeError, CommandKind, DecodeStats, FRAME_LEN,
     FRAME_WIRE_TIME, FrameDecodeError, FrameDecoder, RawFrame,
 };
+pub use realtime::Realtime;
 pub use scaling::{Sample, Scaling, ScalingError};

@@ -34,8 +34,13 @@ pub struct Stamps {
     pub last_byte_ns: u64,
     /// Frame published by acquisition.
     pub frame_published_ns: u64,
+    /// Frame taken from its subscriber by the estimator (ends the first
+    /// iceoryx2 hop, starts the estimator's own work).
+    pub frame_received_ns: u64,
     /// Estimate published by the estimator.
     pub estimate_published_ns: u64,
+    /// Estimate taken from its subscriber by the classifier.
+    pub estimate_received_ns: u64,
     /// Diagnosis published by the classifier.
     pub diagnosis_published_ns: u64,
 }
@@ -196,7 +201,8 @@ pub struct LinkHealth {
     pub rerequests: u64,
     /// Times the port was reopened.
     pub reopens: u64,
-    /// Frames not published because no subscriber had room (real-time mode).
+    /// Frames that no subscriber received: none was connected, or (real
+    /// time) every subscriber's buffer was full.
     pub publish_drops: u64,
     /// 1 while the port is open and frames arrive.
     pub connected: u8,

@@ -124,7 +124,9 @@ impl fmt::Display for CommandDecodeError {
             Self::Sot => write!(f, "command frame does not start with SOT 0x02"),
             Self::Eot => write!(f, "command frame does not end with EOT 0x03"),
             Self::Checksum => write!(f, "command frame checksum is not (CMD + PERIOD) mod 256"),
-            Self::UnknownCommand(b) => write!(f, "command byte {b:#04x} is neither 'R' (0x52) nor 'T' (0x54)"),
+            Self::UnknownCommand(b) => {
+                write!(f, "command byte {b:#04x} is neither 'R' (0x52) nor 'T' (0x54)")
+            }
             Self::ZeroPeriod => write!(f, "command period 0 ms is outside 1–255"),
         }
     }
@@ -229,9 +231,15 @@ impl fmt::Display for FrameDecodeError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::Sot => write!(f, "data frame does not start with SOT 0x02"),
-            Self::Eot => write!(f, "data frame byte 10 is not EOT 0x03: bytes lost or inserted on the line"),
-            Self::Checksum => write!(f, "data frame checksum mismatch: bytes corrupted on the line"),
-            Self::Range => write!(f, "data frame carries a current code above 1023: not a 10-bit ADC value"),
+            Self::Eot => {
+                write!(f, "data frame byte 10 is not EOT 0x03: bytes lost or inserted on the line")
+            }
+            Self::Checksum => {
+                write!(f, "data frame checksum mismatch: bytes corrupted on the line")
+            }
+            Self::Range => {
+                write!(f, "data frame carries a current code above 1023: not a 10-bit ADC value")
+            }
         }
     }
 }
@@ -281,7 +289,11 @@ pub struct FrameDecoder {
 impl FrameDecoder {
     /// An empty decoder with zeroed counters.
     pub const fn new() -> Self {
-        Self { buf: [0; FRAME_LEN], len: 0, stats: DecodeStats { frames: 0, sot: 0, eot: 0, checksum: 0, range: 0, bytes: 0 } }
+        Self {
+            buf: [0; FRAME_LEN],
+            len: 0,
+            stats: DecodeStats { frames: 0, sot: 0, eot: 0, checksum: 0, range: 0, bytes: 0 },
+        }
     }
 
     /// The counters so far.

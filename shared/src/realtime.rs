@@ -28,7 +28,9 @@ impl Realtime {
             match ids.into_iter().find(|c| c.id == cpu) {
                 Some(id) if core_affinity::set_for_current(id) => {}
                 Some(_) => warnings.push(format!("realtime: could not pin to core {cpu}")),
-                None => warnings.push(format!("realtime: core {cpu} does not exist on this machine")),
+                None => {
+                    warnings.push(format!("realtime: core {cpu} does not exist on this machine"))
+                }
             }
         }
         if let Some(prio) = self.fifo_priority {

@@ -52,7 +52,9 @@ pub struct Sample {
 
 /// A scale factor that cannot describe a board.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("scaling.{field} = {value} is not a finite positive number; fix the [scaling] table of the config file")]
+#[error(
+    "scaling.{field} = {value} is not a finite positive number; fix the [scaling] table of the config file"
+)]
 pub struct ScalingError {
     /// The offending field.
     pub field: &'static str,

@@ -164,3 +164,11 @@ pub fn board_sim(link: &Path, instance: &str, extra: &[&str]) -> Proc {
     p.wait_line("ready");
     p
 }
+
+/// Starts acquisition on `port` (a board-sim link), lossless, under `instance`.
+pub fn acquisition(port: &Path, instance: &str, extra: &[&str]) -> Proc {
+    let mut cmd = Command::new(bin("acquisition"));
+    cmd.env("RUST_LOG", std::env::var("FDI_TEST_LOG").unwrap_or_else(|_| "warn".into()));
+    cmd.arg("--port").arg(port).args(["--instance", instance]).args(extra);
+    Proc::spawn("acquisition", cmd)
+}

@@ -10,14 +10,21 @@ use shared::{Command, FrameDecoder, Inlet, RawFrame, Topic, Truth};
 /// Writes a scenario of one class for `seconds`.
 fn constant_scenario(dir: &TempDir, class: u32, seconds: f64) -> String {
     let path = dir.join(&format!("class-{class}.toml"));
-    std::fs::write(&path, format!("duration_s = {seconds}\n[[fault]]\nat_s = 0\nclass = {class}\n"))
-        .unwrap();
+    std::fs::write(
+        &path,
+        format!("duration_s = {seconds}\n[[fault]]\nat_s = 0\nclass = {class}\n"),
+    )
+    .unwrap();
     path.to_str().unwrap().to_owned()
 }
 
 /// Opens the pty like any serial port, sends the request and reads until
 /// `frames` valid frames came (or the line goes quiet for 10 s).
-fn read_frames(link: &std::path::Path, frames: usize, mut on_frame: impl FnMut(RawFrame)) -> FrameDecoder {
+fn read_frames(
+    link: &std::path::Path,
+    frames: usize,
+    mut on_frame: impl FnMut(RawFrame),
+) -> FrameDecoder {
     let mut port = SerialTransport::open(link.to_str().unwrap(), 19_200).unwrap();
     port.write_all(&Command::request(20).encode()).unwrap();
     let mut dec = FrameDecoder::new();
@@ -79,7 +86,18 @@ fn same_seed_gives_the_same_bytes() {
         let mut sim = board_sim(
             &link,
             &inst,
-            &["--fast", "--scenario", "paper-1", "--duration", "20", "--seed", seed, "--no-truth", "--linger", "0"],
+            &[
+                "--fast",
+                "--scenario",
+                "paper-1",
+                "--duration",
+                "20",
+                "--seed",
+                seed,
+                "--no-truth",
+                "--linger",
+                "0",
+            ],
         );
         let mut frames = Vec::new();
         read_frames(&link, 1000, |f| frames.push(f));
@@ -107,19 +125,31 @@ fn paper_profile_meets_table_4() {
         let inst = instance("bs-cal");
         let link = dir.join(&format!("tty-{class}"));
         let scenario = constant_scenario(&dir, class, 600.0);
-        let mut sim =
-            board_sim(&link, &inst, &["--fast", "--scenario", &scenario, "--no-truth", "--linger", "0"]);
+        let mut sim = board_sim(
+            &link,
+            &inst,
+            &["--fast", "--scenario", &scenario, "--no-truth", "--linger", "0"],
+        );
         let mut ss = SteadyState::new(0.9999, 24.0, 10_000);
         read_frames(&link, 30_000, |f| ss.add(&f));
         assert!(sim.wait().success());
         let s = ss.stats(class);
         let (m4, v4) = TABLE_4[class as usize];
-        report += &format!("{class} | {:.4} | {m4:.4} | {:.3e} | {:.3}\n", s.r.mean, s.r.var, s.r.var / v4);
+        report += &format!(
+            "{class} | {:.4} | {m4:.4} | {:.3e} | {:.3}\n",
+            s.r.mean,
+            s.r.var,
+            s.r.var / v4
+        );
         if (s.r.mean - m4).abs() > 0.02 {
             failures.push(format!("class {class}: mean {:.4} not within 0.02 of {m4}", s.r.mean));
         }
         if !(0.1 * v4..=v4).contains(&s.r.var) {
-            failures.push(format!("class {class}: variance {:.3e} outside [{:.3e}, {v4:.3e}]", s.r.var, 0.1 * v4));
+            failures.push(format!(
+                "class {class}: variance {:.3e} outside [{:.3e}, {v4:.3e}]",
+                s.r.var,
+                0.1 * v4
+            ));
         }
     }
     eprintln!("{report}");

@@ -2,4 +2,5 @@
 //! pseudo-terminal, the messages real iceoryx2 shared memory. One module per
 //! topic; each test runs under its own instance name so they run side by side.
 
+mod acquisition;
 mod board_sim;

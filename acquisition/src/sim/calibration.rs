@@ -93,7 +93,11 @@ impl Welford {
 
     /// The statistics so far.
     pub fn stats(&self) -> Stats {
-        Stats { n: self.n, mean: self.mean, var: if self.n > 0 { self.m2 / self.n as f64 } else { 0.0 } }
+        Stats {
+            n: self.n,
+            mean: self.mean,
+            var: if self.n > 0 { self.m2 / self.n as f64 } else { 0.0 },
+        }
     }
 }
 
@@ -161,7 +165,13 @@ impl SteadyState {
 
 /// Runs `class` for `seconds` of motor time on `profile` in-process (board →
 /// bytes → decoder → EWLS), statistics from `steady_from_s`.
-pub fn run_class(profile: &Profile, class: u32, seconds: f64, steady_from_s: f64, seed: u64) -> ClassStats {
+pub fn run_class(
+    profile: &Profile,
+    class: u32,
+    seconds: f64,
+    steady_from_s: f64,
+    seed: u64,
+) -> ClassStats {
     let mut board = Board::new(profile.clone(), Scenario::constant(class, seconds), seed, 20);
     let steady_from = (steady_from_s / board.period_s()) as u64;
     let mut ss = SteadyState::new(0.9999, profile.supply_v, steady_from);
@@ -173,8 +183,13 @@ pub fn run_class(profile: &Profile, class: u32, seconds: f64, steady_from_s: f64
 }
 
 /// Table 4 of the paper (SPEC §4): per class, mean R [Ω] and variance [Ω²].
-pub const TABLE_4: [(f64, f64); 5] =
-    [(2.1819, 8.6493e-4), (2.3264, 6.4188e-4), (2.4658, 1.3e-3), (2.5920, 6.0077e-4), (3.1124, 2.6e-3)];
+pub const TABLE_4: [(f64, f64); 5] = [
+    (2.1819, 8.6493e-4),
+    (2.3264, 6.4188e-4),
+    (2.4658, 1.3e-3),
+    (2.5920, 6.0077e-4),
+    (3.1124, 2.6e-3),
+];
 
 #[cfg(test)]
 mod tests {

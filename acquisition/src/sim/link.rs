@@ -66,15 +66,21 @@ impl Link {
 
     /// What happens to the frame sampled at motor time `t`.
     pub fn impair(&mut self, t: f64, frame: &[u8; FRAME_LEN]) -> Impaired {
-        let mut out =
-            Impaired { bytes: [0; MAX_IMPAIRED], len: FRAME_LEN, flags: 0, action: LinkAction::Send };
+        let mut out = Impaired {
+            bytes: [0; MAX_IMPAIRED],
+            len: FRAME_LEN,
+            flags: 0,
+            action: LinkAction::Send,
+        };
         out.bytes[..FRAME_LEN].copy_from_slice(frame);
         for i in 0..self.faults.len() {
             let f = self.faults[i];
             let (from, to) = f.span(self.period_s);
             // An instant fault hits the one frame whose slot holds it.
             let active = match f.kind {
-                LinkFaultKind::Drop | LinkFaultKind::Insert => t <= from && from < t + self.period_s,
+                LinkFaultKind::Drop | LinkFaultKind::Insert => {
+                    t <= from && from < t + self.period_s
+                }
                 _ => from <= t && t < to,
             };
             if !active {
@@ -153,7 +159,13 @@ mod tests {
         let mut sut = Link::new(&s, 2, 0.02);
         let frame = [0u8; FRAME_LEN];
         let flipped: u32 = (0..5000)
-            .map(|k| sut.impair(k as f64 * 0.02, &frame).as_slice().iter().map(|b| b.count_ones()).sum::<u32>())
+            .map(|k| {
+                sut.impair(k as f64 * 0.02, &frame)
+                    .as_slice()
+                    .iter()
+                    .map(|b| b.count_ones())
+                    .sum::<u32>()
+            })
             .sum();
         let expect = 5000.0 * 88.0 * 0.01;
         assert!((f64::from(flipped) - expect).abs() < 0.1 * expect, "{flipped} vs {expect}");

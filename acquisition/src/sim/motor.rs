@@ -156,8 +156,9 @@ impl Motor {
         // A load that hangs on the shaft cannot turn it backwards through the gear.
         self.state.omega_rad_s = w_next.max(0.0);
         let tau = std::f64::consts::TAU;
-        self.state.theta_e =
-            (self.state.theta_e + h * self.state.omega_rad_s * f64::from(p.pole_pairs)).rem_euclid(tau);
+        self.state.theta_e = (self.state.theta_e
+            + h * self.state.omega_rad_s * f64::from(p.pole_pairs))
+        .rem_euclid(tau);
         self.i2_dt += i_mean * i_mean * h;
         self.dt_acc += h;
     }

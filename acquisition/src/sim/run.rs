@@ -9,7 +9,8 @@
 //! blocking write is the back-pressure, so none is lost.
 
 use std::path::PathBuf;
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
 use shared::{
@@ -114,13 +115,22 @@ struct OpenLine {
     tx: Box<dyn Transport>,
     _pty: Option<Pty>,
     name: String,
+    /// Tells the reader thread to let go of its handle, so that closing the
+    /// line really closes it (the other side sees the hang-up).
+    stop: Arc<AtomicBool>,
+}
+
+impl Drop for OpenLine {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
 }
 
 fn open_line(line: &Line, commands: &mpsc::Sender<Command>) -> Result<OpenLine, SimError> {
     let (tx, pty, name): (Box<dyn Transport>, Option<Pty>, String) = match line {
         Line::Pty(path) => {
-            let mut pty =
-                Pty::open_linked(path).map_err(|e| SimError::Line(path.display().to_string(), e))?;
+            let mut pty = Pty::open_linked(path)
+                .map_err(|e| SimError::Line(path.display().to_string(), e))?;
             let name = format!("{} -> {}", path.display(), pty.device().display());
             let master = pty.take_master().expect("fresh pty");
             (Box::new(master), Some(pty), name)
@@ -128,19 +138,24 @@ fn open_line(line: &Line, commands: &mpsc::Sender<Command>) -> Result<OpenLine, 
         Line::Port(dev) => (Box::new(SerialTransport::open(dev, BAUD)?), None, dev.clone()),
     };
     let rx = tx.try_clone_box().map_err(|e| SimError::Line(name.clone(), e))?;
-    spawn_command_reader(rx, commands.clone());
-    Ok(OpenLine { tx, _pty: pty, name })
+    let stop = Arc::new(AtomicBool::new(false));
+    spawn_command_reader(rx, commands.clone(), stop.clone());
+    Ok(OpenLine { tx, _pty: pty, name, stop })
 }
 
 /// Reads the master's commands on its own thread: a 5-byte window slides
 /// over the input; a malformed command is answered with silence (SPEC §2).
-fn spawn_command_reader(mut rx: Box<dyn Transport>, out: mpsc::Sender<Command>) {
+fn spawn_command_reader(
+    mut rx: Box<dyn Transport>,
+    out: mpsc::Sender<Command>,
+    stop: Arc<AtomicBool>,
+) {
     std::thread::spawn(move || {
         let mut win = [0u8; COMMAND_LEN];
         let mut len = 0;
         let mut buf = [0u8; 64];
-        loop {
-            let n = match rx.read_timeout(&mut buf, Duration::from_millis(200)) {
+        while !stop.load(Ordering::SeqCst) {
+            let n = match rx.read_timeout(&mut buf, Duration::from_millis(50)) {
                 Ok(n) => n,
                 Err(_) => return, // line closed: a disconnect or the end
             };
@@ -216,10 +231,15 @@ pub fn run(cfg: SimConfig, mut on_ready: impl FnMut(&str)) -> Result<SimSummary,
         return Ok(summary);
     };
     let period_ns = u64::from(request.period_ms) * 1_000_000;
-    let mut board = Board::new(cfg.profile.clone(), cfg.scenario.clone(), cfg.seed, request.period_ms);
+    let mut board =
+        Board::new(cfg.profile.clone(), cfg.scenario.clone(), cfg.seed, request.period_ms);
     let mut link = Link::new(&cfg.scenario, cfg.seed, board.period_s());
     let char_ns = char_time_ns(BAUD);
-    tracing::info!(period_ms = request.period_ms, frames = board.total_frames(), "token received, sending");
+    tracing::info!(
+        period_ms = request.period_ms,
+        frames = board.total_frames(),
+        "token received, sending"
+    );
 
     let mut t0 = monotonic_ns() + 1_000_000;
     let mut k0 = 0u64; // frame index at t0 (the schedule restarts after token return)

@@ -194,7 +194,9 @@ impl Scenario {
             match l.kind {
                 LinkFaultKind::Drop | LinkFaultKind::Insert => {
                     if l.at_s.is_none() {
-                        return Err(self.invalid(format!("[[link]] #{n} ({:?}) needs at_s", l.kind)));
+                        return Err(
+                            self.invalid(format!("[[link]] #{n} ({:?}) needs at_s", l.kind))
+                        );
                     }
                     if l.bytes.is_some_and(|b| b == 0 || b > 32) {
                         return Err(self.invalid(format!("[[link]] #{n}: bytes must be 1–32")));
@@ -202,14 +204,21 @@ impl Scenario {
                 }
                 _ => {
                     let (Some(a), Some(b)) = (l.from_s, l.to_s) else {
-                        return Err(self.invalid(format!("[[link]] #{n} ({:?}) needs from_s and to_s", l.kind)));
+                        return Err(self.invalid(format!(
+                            "[[link]] #{n} ({:?}) needs from_s and to_s",
+                            l.kind
+                        )));
                     };
                     if b <= a {
-                        return Err(self.invalid(format!("[[link]] #{n}: to_s must be after from_s")));
+                        return Err(
+                            self.invalid(format!("[[link]] #{n}: to_s must be after from_s"))
+                        );
                     }
                 }
             }
-            if l.kind == LinkFaultKind::BitErrors && !l.ber.is_some_and(|r| (0.0..=0.5).contains(&r)) {
+            if l.kind == LinkFaultKind::BitErrors
+                && !l.ber.is_some_and(|r| (0.0..=0.5).contains(&r))
+            {
                 return Err(self.invalid(format!("[[link]] #{n}: bit_errors needs ber in 0–0.5")));
             }
         }
@@ -229,7 +238,10 @@ mod tests {
     #[test]
     fn paper_1_switches_class_at_300_and_600_s() {
         let sut = Scenario::builtin("paper-1").unwrap();
-        assert_eq!([0.0, 299.99, 300.0, 599.0, 600.0, 899.0].map(|t| sut.class_at(t)), [0, 0, 1, 1, 2, 2]);
+        assert_eq!(
+            [0.0, 299.99, 300.0, 599.0, 600.0, 899.0].map(|t| sut.class_at(t)),
+            [0, 0, 1, 1, 2, 2]
+        );
     }
 
     #[test]
@@ -246,10 +258,14 @@ mod tests {
 
     #[test]
     fn rejects_unknown_class_and_bad_intervals() {
-        let e = Scenario::parse("duration_s = 60\n[[fault]]\nat_s = 0\nclass = 7\n", "t").unwrap_err();
+        let e =
+            Scenario::parse("duration_s = 60\n[[fault]]\nat_s = 0\nclass = 7\n", "t").unwrap_err();
         assert!(e.to_string().contains("class 7"), "{e}");
-        let e = Scenario::parse("duration_s = 60\n[[link]]\nkind = \"silence\"\nfrom_s = 5\nto_s = 1\n", "t")
-            .unwrap_err();
+        let e = Scenario::parse(
+            "duration_s = 60\n[[link]]\nkind = \"silence\"\nfrom_s = 5\nto_s = 1\n",
+            "t",
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("to_s"), "{e}");
         let e = Scenario::parse("duration_s = 60\nfoo = 1\n", "t").unwrap_err();
         assert!(e.to_string().contains("foo"), "{e}");

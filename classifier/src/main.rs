@@ -1,0 +1,183 @@
+//! `classifier`: parses the command line and hands over to the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Result, bail};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use classifier::{ClassifierConfig, Feature, Model, Overrides, Priors, ScreenMode, Settings};
+
+/// Gaussian Bayes fault diagnosis of a BLDC motor (paper eq. 19–22):
+/// subscribes fdi/<instance>/estimates, publishes fdi/<instance>/diagnosis,
+/// shows a dashboard (or plain lines) and writes a diagnosis log.
+#[derive(Debug, Parser)]
+#[command(name = "classifier", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// Instance name: services are fdi/<instance>/….
+    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
+    instance: String,
+    /// Config file (TOML); this process reads [classifier].
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Model: `paper` (Table 4 on R, the default) or a model file.
+    #[arg(long)]
+    model: Option<String>,
+    /// Diagnosis log (CSV), appended to.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Publish diagnoses with back-pressure (nothing lost), for fast runs.
+    #[arg(long)]
+    lossless: bool,
+    /// Screen: auto (dashboard on a terminal, else plain lines), tui, plain, off.
+    #[arg(long, value_enum)]
+    screen: Option<Screen>,
+    /// Consecutive estimates a new class must hold before it is reported [default: 50].
+    #[arg(long)]
+    hold: Option<u32>,
+    /// Probability of the χ² bound past which an estimate is unknown [default: 0.999].
+    #[arg(long = "unknown-p")]
+    unknown_p: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Screen {
+    Auto,
+    Tui,
+    Plain,
+    Off,
+}
+
+impl From<Screen> for ScreenMode {
+    fn from(s: Screen) -> Self {
+        match s {
+            Screen::Auto => Self::Auto,
+            Screen::Tui => Self::Tui,
+            Screen::Plain => Self::Plain,
+            Screen::Off => Self::Off,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PriorsArg {
+    Equal,
+    Frequency,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Trains a model: per-class mean and covariance from labeled estimates.
+    Train {
+        /// Estimates CSV with a `class` column (0–7) and `r_ohm` (and `ke_v_per_rpm`).
+        #[arg(long)]
+        input: PathBuf,
+        /// Model file to write (TOML).
+        #[arg(long)]
+        output: PathBuf,
+        /// Features: `r` or `r,ke`.
+        #[arg(long, default_value = "r")]
+        features: String,
+        /// Priors: equal (1/n, as the paper) or frequency (share of the rows).
+        #[arg(long, value_enum, default_value = "equal")]
+        priors: PriorsArg,
+    },
+    /// Classifies a features CSV offline: posteriors per row.
+    Classify {
+        /// Model: `paper` or a model file.
+        #[arg(long, default_value = "paper")]
+        model: String,
+        /// CSV with `r_ohm` (and `ke_v_per_rpm` for a 2-feature model).
+        #[arg(long)]
+        input: PathBuf,
+        /// Posteriors CSV to write.
+        #[arg(long)]
+        output: PathBuf,
+        /// Probability of the χ² bound past which a row is unknown.
+        #[arg(long = "unknown-p", default_value_t = 0.999)]
+        unknown_p: f64,
+        /// Apply hysteresis over the rows and add a `reported_class` column.
+        #[arg(long)]
+        hold: Option<u32>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match real_main(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let msg = format!("{e:#}");
+            eprintln!("classifier: {}", msg.split_whitespace().collect::<Vec<_>>().join(" "));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main(cli: Cli) -> Result<()> {
+    match cli.command {
+        None => serve(cli.run),
+        Some(Command::Train { input, output, features, priors }) => {
+            let Some(features) = Feature::parse_list(&features) else {
+                bail!("--features {features:?}: give r, ke or r,ke");
+            };
+            let priors = match priors {
+                PriorsArg::Equal => Priors::Equal,
+                PriorsArg::Frequency => Priors::Frequency,
+            };
+            let model = classifier::train(&input, &output, &features, priors)?;
+            for i in 0..model.n_classes() {
+                let c = model.class(i);
+                println!(
+                    "class {i}: mean {:?} covariance {:?} prior {}",
+                    &c.mean[..model.dim()],
+                    &c.covariance[..model.dim()]
+                        .iter()
+                        .map(|r| &r[..model.dim()])
+                        .collect::<Vec<_>>(),
+                    c.prior
+                );
+            }
+            println!("wrote {} ({} classes)", output.display(), model.n_classes());
+            Ok(())
+        }
+        Some(Command::Classify { model, input, output, unknown_p, hold }) => {
+            if !(unknown_p > 0.0 && unknown_p <= 1.0) {
+                bail!("--unknown-p {unknown_p}: give a probability in (0, 1], e.g. 0.999");
+            }
+            let model = Model::open(&model)?;
+            let bound = model.chi2_bound(unknown_p);
+            let rows = classifier::classify_file(&model, &input, &output, bound, hold)?;
+            println!("wrote {} ({rows} rows)", output.display());
+            Ok(())
+        }
+    }
+}
+
+fn serve(args: RunArgs) -> Result<()> {
+    let file = shared::config::load_optional(args.config.as_deref())?;
+    let table: ClassifierConfig = file.table("classifier")?;
+    let config_dir = args.config.as_deref().and_then(|p| p.parent()).map(|p| p.to_owned());
+    let overrides = Overrides {
+        model: args.model,
+        log: args.log,
+        lossless: args.lossless,
+        screen: args.screen.map(Into::into),
+        hold: args.hold,
+        unknown_probability: args.unknown_p,
+    };
+    shared::ipc::validate_instance(&args.instance)?;
+    // Everything that can be wrong with the inputs fails here, before any log line.
+    let settings = Settings::resolve(&args.instance, &table, config_dir.as_deref(), &overrides)?;
+    let ring = classifier::logging::init(settings.screen == ScreenMode::Tui);
+    classifier::run(settings, ring)?;
+    Ok(())
+}

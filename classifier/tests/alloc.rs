@@ -1,0 +1,80 @@
+//! Nothing is allocated per estimate: diagnose, log line, screen state.
+//! (Its own test binary, for its counting global allocator.)
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use classifier::{Diagnoser, DiagnosisLog, Model, Monitor};
+use shared::{Estimate, Stamps};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+// SAFETY: forwards to the system allocator; only counts on the side.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn steady_state_path_allocates_nothing() {
+    let model = Model::paper();
+    let dir = tempfile::tempdir().unwrap();
+    let (mut log, _) = DiagnosisLog::open(&dir.path().join("d.csv"), model.n_classes()).unwrap();
+    let mut monitor = Monitor::new("motor0", &model, 10.828, 50, 600);
+    let mut sut = Diagnoser::new(model, 10.828, 50);
+    let mut step = |k: u64| {
+        // sweep over every class and past them, in 20 ms steps of motor time
+        let r = 2.0 + (k % 700) as f64 * 0.002;
+        let e = Estimate {
+            seq: k,
+            stamps: Stamps {
+                sample_ns: 1_000_000_000 + k * 20_000_000,
+                estimate_published_ns: 1_006_000_000 + k * 20_000_000,
+                ..Stamps::default()
+            },
+            r_ohm: r,
+            ke_v_per_rpm: 0.0295,
+            ..Estimate::default()
+        };
+        let (mut d, _) = sut.diagnose(&e);
+        d.stamps.diagnosis_published_ns = shared::monotonic_ns();
+        let t = sut.motor_time_s(d.stamps.sample_ns);
+        log.append(&d, t).unwrap();
+        monitor.record(&d, t, sut.hysteresis().reported_for());
+    };
+    for k in 0..100 {
+        step(k);
+    }
+    COUNTING.with(|c| c.set(true));
+    for k in 100..5_000 {
+        step(k);
+    }
+    COUNTING.with(|c| c.set(false));
+    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0);
+}

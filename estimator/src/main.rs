@@ -1,0 +1,136 @@
+//! `estimator`: parses the command line and hands over to
+//! [`estimator::run`] or [`estimator::replay_files`].
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use clap::{Parser, Subcommand};
+use shared::Delivery;
+
+/// Fixed-period RLS of the motor's R and K_E (paper eq. 16–18): frames in on
+/// fdi/<instance>/frames, one estimate per frame out on fdi/<instance>/estimates.
+#[derive(Debug, Parser)]
+#[command(name = "estimator", version, args_conflicts_with_subcommands = true)]
+struct Cli {
+    /// Instance name: services fdi/<instance>/….
+    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
+    instance: String,
+    /// Config file (TOML): tables [estimator], [estimator.realtime], [motor].
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Publish with back-pressure (nothing lost; for fast-mode test runs).
+    #[arg(long)]
+    lossless: bool,
+    /// Checkpoint file to resume from and write to (overrides [estimator] checkpoint).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Checkpoint interval in ms (overrides [estimator] checkpoint_interval_ms; default 5000).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    checkpoint_interval_ms: Option<u64>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the same estimator offline over a CSV recording of frames.
+    Replay {
+        /// Frames in acquisition's CSV format (seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm).
+        #[arg(long)]
+        input: PathBuf,
+        /// Estimates CSV to write (seq,r_ohm,ke_v_per_rpm,…).
+        #[arg(long)]
+        output: PathBuf,
+    },
+}
+
+fn load_config(path: Option<&std::path::Path>) -> anyhow::Result<estimator::Config> {
+    let file = shared::config::load_optional(path)?;
+    Ok(estimator::Config::from_file(&file)?)
+}
+
+fn real_main(cli: Cli) -> anyhow::Result<()> {
+    let config = load_config(cli.config.as_deref())?;
+    match cli.command {
+        Some(Command::Replay { input, output }) => {
+            config.validate()?;
+            let mut est = estimator::MotorEstimator::new(config.rls(), config.model())?;
+            let start = Instant::now();
+            let summary = estimator::replay_files(&input, &output, &mut est)?;
+            let secs = start.elapsed().as_secs_f64();
+            let c = summary.counters;
+            tracing::info!(
+                rows = summary.rows,
+                updates = c.updates,
+                skipped_low_pwm = c.skipped_low_pwm,
+                skipped_low_excitation = c.skipped_low_excitation,
+                lost_frames = c.lost_frames,
+                covariance_resets = c.covariance_resets,
+                trace_clamps = c.trace_clamps,
+                seconds = secs,
+                frames_per_s = summary.rows as f64 / secs.max(1e-9),
+                "replay done"
+            );
+            Ok(())
+        }
+        None => {
+            shared::ipc::validate_instance(&cli.instance)?;
+            let mut opts = estimator::RunOptions::from_config(config)?;
+            opts.instance = cli.instance;
+            if cli.lossless {
+                opts.delivery = Delivery::Lossless;
+            }
+            if let Some(path) = cli.checkpoint {
+                opts.checkpoint = Some(path);
+            }
+            if let Some(ms) = cli.checkpoint_interval_ms {
+                opts.checkpoint_interval = Duration::from_millis(ms);
+            }
+            estimator::run(&opts)?;
+            Ok(())
+        }
+    }
+}
+
+fn init_logging() {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(ansi)
+        .init();
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("bad arguments");
+            let first = first.strip_prefix("error: ").unwrap_or(first);
+            eprintln!("estimator: {} (see estimator --help)", one_line(first));
+            return ExitCode::from(2);
+        }
+    };
+    init_logging();
+    match real_main(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // Each error's Display already names its cause: `{e}`, not the chain.
+            eprintln!("estimator: {}", one_line(&e.to_string()));
+            ExitCode::FAILURE
+        }
+    }
+}
