@@ -250,6 +250,8 @@ pub struct Truth {
     pub supply_v: f64,
     /// Load torque [N·m].
     pub load_nm: f64,
+    /// Frames in the whole scenario (the last has `seq == total_frames − 1`).
+    pub total_frames: u64,
     /// The frame's bytes as the board built them, before any link fault.
     pub frame: [u8; FRAME_LEN],
     /// Padding, always 0.

@@ -250,6 +250,7 @@ impl Board {
             winding_c: s.winding_c,
             supply_v,
             load_nm: fault.load_nm,
+            total_frames: self.total_frames(),
             frame: raw.encode(),
             _pad: [0; 5],
         };

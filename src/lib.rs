@@ -1,0 +1,19 @@
+//! `fdi`: the launcher of the BLDC fault-diagnosis system (the FDI-master of
+//! Suh & Woo), and where its end-to-end latency is measured.
+//!
+//! ```text
+//! board-sim ──pty──▶ acquisition ──▶ estimator ──▶ classifier ──▶ screen + diagnosis.csv
+//!      └──────────── truth ───────────────────────────────┐
+//!                                                  fdi (this crate): timeline, latency
+//! ```
+//!
+//! - [`system::run`] starts every process of one instance, watches the
+//!   frames, diagnoses and truth, stops everything cleanly, and writes the
+//!   summary ([`report`]) and the latency histograms ([`latency`]).
+//! - [`procs`] finds, starts and stops the process binaries.
+#![warn(missing_docs)]
+
+pub mod latency;
+pub mod procs;
+pub mod report;
+pub mod system;
