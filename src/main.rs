@@ -98,13 +98,20 @@ fn screen(s: &str, default_off: bool) -> anyhow::Result<Screen> {
     })
 }
 
-fn options(c: Common, source: Source, default_instance: String, default_off: bool) -> anyhow::Result<RunOptions> {
+fn options(
+    c: Common,
+    source: Source,
+    default_instance: String,
+    default_off: bool,
+) -> anyhow::Result<RunOptions> {
     let instance = c.instance.unwrap_or(default_instance);
     shared::ipc::validate_instance(&instance)?;
     if let Some(cfg) = &c.config {
         shared::ConfigFile::load(cfg)?;
     }
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
     Ok(RunOptions {
         source,
         out: c.out.unwrap_or_else(|| PathBuf::from(format!("runs/{instance}-{secs}"))),
@@ -136,20 +143,31 @@ fn real_main() -> anyhow::Result<()> {
             print!("{}", r.summary);
         }
         Cmd::Run { port, log, duration, common } => {
-            let mut opts = options(common, Source::Port(port), shared::DEFAULT_INSTANCE.into(), false)?;
+            anyhow::ensure!(
+                std::path::Path::new(&port).exists(),
+                "serial port {port} does not exist; is the adapter plugged in and the path right?"
+            );
+            let mut opts =
+                options(common, Source::Port(port), shared::DEFAULT_INSTANCE.into(), false)?;
             opts.log = Some(log);
             opts.duration = duration;
             let r = run(&opts)?;
             print!("{}", r.summary);
         }
         Cmd::Bench { what: Bench::Latency { duration, scenario, common } } => {
-            anyhow::ensure!(duration.is_finite() && duration > 0.0, "--duration must be a positive number of seconds");
+            anyhow::ensure!(
+                duration.is_finite() && duration > 0.0,
+                "--duration must be a positive number of seconds"
+            );
             let src = Source::Sim { scenario, seed: 1, profile: "paper".into(), fast: false };
             let mut opts = options(common, src, format!("bench-{pid}"), true)?;
             opts.duration = Some(duration);
             let r = run(&opts)?;
             let _ = stage_names();
-            println!("Latency benchmark: {duration} s real time against board-sim, {} diagnoses", r.records.len());
+            println!(
+                "Latency benchmark: {duration} s real time against board-sim, {} diagnoses",
+                r.records.len()
+            );
             print!("{}", r.latency.table());
             let e2e = &r.latency.total[fdi::latency::E2E];
             if !e2e.is_empty() {
@@ -165,7 +183,11 @@ fn real_main() -> anyhow::Result<()> {
             println!("{:<12} {:>12} {:>14}", "process", "CPU time [s]", "peak RSS [MiB]");
             for (name, u) in &r.usage {
                 match u {
-                    Some((cpu, rss)) => println!("{name:<12} {:>12.3} {:>14.1}", cpu.as_secs_f64(), *rss as f64 / 1048576.0),
+                    Some((cpu, rss)) => println!(
+                        "{name:<12} {:>12.3} {:>14.1}",
+                        cpu.as_secs_f64(),
+                        *rss as f64 / 1048576.0
+                    ),
                     None => println!("{name:<12} {:>12} {:>14}", "-", "-"),
                 }
             }

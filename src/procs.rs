@@ -62,7 +62,13 @@ pub enum Stdout {
 
 impl Proc {
     /// Starts `bin` with `args`; stderr goes to `log` (and stdout as `out` says).
-    pub fn start(name: &'static str, bin: &Path, args: &[String], log: &Path, out: Stdout) -> anyhow::Result<Self> {
+    pub fn start(
+        name: &'static str,
+        bin: &Path,
+        args: &[String],
+        log: &Path,
+        out: Stdout,
+    ) -> anyhow::Result<Self> {
         let err = File::create(log)?;
         let mut cmd = Command::new(bin);
         cmd.args(args).stdin(Stdio::null()).stderr(err.try_clone()?);
@@ -96,7 +102,11 @@ impl Proc {
     /// Reads the child's stdout until a line starting with `prefix`.
     pub fn wait_line(&mut self, prefix: &str) -> anyhow::Result<String> {
         use std::io::BufRead;
-        let out = self.child.stdout.take().ok_or_else(|| anyhow::anyhow!("{} has no stdout", self.name))?;
+        let out = self
+            .child
+            .stdout
+            .take()
+            .ok_or_else(|| anyhow::anyhow!("{} has no stdout", self.name))?;
         let mut reader = std::io::BufReader::new(out);
         let mut line = String::new();
         loop {

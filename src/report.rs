@@ -65,10 +65,12 @@ pub fn segments(records: &[Record], settle_s: f64, startup_s: f64) -> Vec<Segmen
         let end = records.get(j).map_or(seg[seg.len() - 1].motor_time_s, |r| r.motor_time_s);
         let previous = out.last().map_or(-1, |s| s.class);
         let from = if previous < 0 { start + startup_s } else { start + settle_s };
-        let first_report_s = seg.iter().find(|r| r.reported == class).map(|r| r.motor_time_s - start);
+        let first_report_s =
+            seg.iter().find(|r| r.reported == class).map(|r| r.motor_time_s - start);
         let steady: Vec<&Record> = seg.iter().filter(|r| r.motor_time_s >= from).collect();
-        let steady_share = (!steady.is_empty())
-            .then(|| steady.iter().filter(|r| r.reported == class).count() as f64 / steady.len() as f64);
+        let steady_share = (!steady.is_empty()).then(|| {
+            steady.iter().filter(|r| r.reported == class).count() as f64 / steady.len() as f64
+        });
         let mut others: Vec<i32> = seg
             .iter()
             .filter(|r| r.motor_time_s >= start + if previous < 0 { startup_s } else { 0.0 })
@@ -77,7 +79,16 @@ pub fn segments(records: &[Record], settle_s: f64, startup_s: f64) -> Vec<Segmen
             .collect();
         others.sort_unstable();
         others.dedup();
-        out.push(Segment { class, previous, start_s: start, end_s: end, first_report_s, steady_share, others, count: seg.len() });
+        out.push(Segment {
+            class,
+            previous,
+            start_s: start,
+            end_s: end,
+            first_report_s,
+            steady_share,
+            others,
+            count: seg.len(),
+        });
         i = j;
     }
     out
@@ -101,7 +112,9 @@ pub fn format_segments(segs: &[Segment], settle_s: f64, startup_s: f64) -> Strin
     for g in segs {
         let first = g.first_report_s.map_or("never".to_string(), |t| format!("{t:.1} s"));
         let from = if g.previous < 0 { startup_s } else { settle_s };
-        let share = g.steady_share.map_or("-".to_string(), |p| format!("{:.2} % (from +{from:.0} s)", 100.0 * p));
+        let share = g
+            .steady_share
+            .map_or("-".to_string(), |p| format!("{:.2} % (from +{from:.0} s)", 100.0 * p));
         let others = if g.others.is_empty() {
             "none".to_string()
         } else {
@@ -123,7 +136,16 @@ mod tests {
     use super::*;
 
     fn rec(t: f64, truth: i32, rep: i32) -> Record {
-        Record { seq: 0, motor_time_s: t, true_class: truth, reported: rep, instant: rep, r_ohm: 0.0, ke_v_per_rpm: 0.0, e2e_ns: 0 }
+        Record {
+            seq: 0,
+            motor_time_s: t,
+            true_class: truth,
+            reported: rep,
+            instant: rep,
+            r_ohm: 0.0,
+            ke_v_per_rpm: 0.0,
+            e2e_ns: 0,
+        }
     }
 
     #[test]
@@ -133,7 +155,17 @@ mod tests {
             r.push(rec(k as f64, 0, if k < 5 { shared::CLASS_NONE } else { 0 }));
         }
         for k in 100..200 {
-            r.push(rec(k as f64, 1, if k < 130 { 0 } else if k == 150 { 3 } else { 1 }));
+            r.push(rec(
+                k as f64,
+                1,
+                if k < 130 {
+                    0
+                } else if k == 150 {
+                    3
+                } else {
+                    1
+                },
+            ));
         }
         let s = segments(&r, 40.0, 10.0);
         assert_eq!(s.len(), 2);

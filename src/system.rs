@@ -105,7 +105,12 @@ struct Observer {
 }
 
 impl Observer {
-    fn open(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>, instance: &str, budget_ns: u64, sim: bool) -> anyhow::Result<Self> {
+    fn open(
+        node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+        instance: &str,
+        budget_ns: u64,
+        sim: bool,
+    ) -> anyhow::Result<Self> {
         Ok(Self {
             truth: Inlet::open(node, instance, Topic::Truth)?,
             frames: Inlet::open(node, instance, Topic::Frames)?,
@@ -205,7 +210,8 @@ impl Observer {
             }
             self.records.push(Record {
                 seq: d.seq,
-                motor_time_s: truth.map_or(d.stamps.sample_ns.saturating_sub(first) as f64 / 1e9, |t| t.0),
+                motor_time_s: truth
+                    .map_or(d.stamps.sample_ns.saturating_sub(first) as f64 / 1e9, |t| t.0),
                 true_class: truth.map_or(-1, |t| t.1 as i32),
                 reported: d.reported_class,
                 instant: d.instant_class,
@@ -279,7 +285,13 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
             if *fast {
                 a.push(arg("--fast"));
             }
-            let mut p = Proc::start("board-sim", &bins.join("board-sim"), &a, &log("board-sim"), Stdout::Piped)?;
+            let mut p = Proc::start(
+                "board-sim",
+                &bins.join("board-sim"),
+                &a,
+                &log("board-sim"),
+                Stdout::Piped,
+            )?;
             p.wait_line("ready")?;
             procs.push(p);
             link.display().to_string()
@@ -307,11 +319,28 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     }
     let mut a = vec![arg("--checkpoint"), checkpoint.display().to_string()];
     common(&mut a);
-    procs.push(Proc::start("estimator", &bins.join("estimator"), &a, &log("estimator"), Stdout::Log)?);
+    procs.push(Proc::start(
+        "estimator",
+        &bins.join("estimator"),
+        &a,
+        &log("estimator"),
+        Stdout::Log,
+    )?);
 
-    let mut a = vec![arg("--port"), port.clone(), arg("--record"), opts.out.join("frames.csv").display().to_string()];
+    let mut a = vec![
+        arg("--port"),
+        port.clone(),
+        arg("--record"),
+        opts.out.join("frames.csv").display().to_string(),
+    ];
     common(&mut a);
-    procs.push(Proc::start("acquisition", &bins.join("acquisition"), &a, &log("acquisition"), Stdout::Log)?);
+    procs.push(Proc::start(
+        "acquisition",
+        &bins.join("acquisition"),
+        &a,
+        &log("acquisition"),
+        Stdout::Log,
+    )?);
 
     // The .hlog: one interval a second, a tagged histogram per stage.
     let mut hlog_file = std::fs::File::create(opts.out.join("latency.hlog"))?;
@@ -322,7 +351,16 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         .with_base_time(std::time::SystemTime::now())
         .begin_log_with(&mut hlog_file, &mut serializer)
         .map_err(|e| anyhow::anyhow!("writing latency.hlog: {e:?}"))?;
-    let tags = ["wire", "acquisition", "hop-frames", "estimator", "hop-estimates", "classifier", "end-to-end", "hop-diagnosis"];
+    let tags = [
+        "wire",
+        "acquisition",
+        "hop-frames",
+        "estimator",
+        "hop-estimates",
+        "classifier",
+        "end-to-end",
+        "hop-diagnosis",
+    ];
 
     let start_ns = monotonic_ns();
     let mut interval_start_ns = start_ns;
@@ -384,7 +422,11 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     let mut summary = String::new();
     if sim {
         let segs = segments(&obs.records, SETTLE_S, 60.0);
-        let _ = writeln!(summary, "Diagnosis against the injected faults ({} diagnoses):", obs.records.len());
+        let _ = writeln!(
+            summary,
+            "Diagnosis against the injected faults ({} diagnoses):",
+            obs.records.len()
+        );
         summary += &format_segments(&segs, SETTLE_S, 60.0);
     } else {
         let _ = writeln!(summary, "{} diagnoses", obs.records.len());
@@ -410,22 +452,42 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         );
     }
     if lossless {
-        let _ = writeln!(summary, "(fast mode: frames are not paced, so latencies are not those of a real line)");
+        let _ = writeln!(
+            summary,
+            "(fast mode: frames are not paced, so latencies are not those of a real line)"
+        );
     }
     if let Some(l) = &obs.last_link {
         let _ = writeln!(
             summary,
             "\nLink: {} frames good, bad sot/eot/checksum/range {}/{}/{}/{}, deadline misses {}, re-requests {}, reopens {}",
-            l.frames_good, l.bad_sot, l.bad_eot, l.bad_checksum, l.bad_range, l.deadline_misses, l.rerequests, l.reopens
+            l.frames_good,
+            l.bad_sot,
+            l.bad_eot,
+            l.bad_checksum,
+            l.bad_range,
+            l.deadline_misses,
+            l.rerequests,
+            l.reopens
         );
     }
-    let _ = writeln!(summary, "\nFiles in {}: diagnosis.csv, timeline.csv, frames.csv, latency.hlog, summary.txt, *.log", opts.out.display());
+    let _ = writeln!(
+        summary,
+        "\nFiles in {}: diagnosis.csv, timeline.csv, frames.csv, latency.hlog, summary.txt, *.log",
+        opts.out.display()
+    );
     if let Some(f) = &failure {
         let _ = writeln!(summary, "\nSTOPPED EARLY: {f}");
     }
     write_timeline(&opts.out.join("timeline.csv"), &obs.records)?;
     std::fs::write(opts.out.join("summary.txt"), &summary)?;
-    let result = RunResult { records: obs.records, latency: obs.latency, link: obs.last_link, usage: usage_seen, summary };
+    let result = RunResult {
+        records: obs.records,
+        latency: obs.latency,
+        link: obs.last_link,
+        usage: usage_seen,
+        summary,
+    };
     if let Some(f) = failure {
         print!("{}", result.summary);
         anyhow::bail!(f);
@@ -436,7 +498,10 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
 /// `timeline.csv`: one row per diagnosis, joined with the truth.
 pub fn write_timeline(path: &Path, records: &[Record]) -> std::io::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(w, "seq,motor_time_s,true_class,reported_class,instant_class,r_ohm,ke_v_per_rpm,e2e_us")?;
+    writeln!(
+        w,
+        "seq,motor_time_s,true_class,reported_class,instant_class,r_ohm,ke_v_per_rpm,e2e_us"
+    )?;
     for r in records {
         writeln!(
             w,

@@ -285,11 +285,21 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
 
     /// Blocks until a notification arrives or `timeout` passes, then
     /// consumes all pending ones. Returns whether one arrived.
+    ///
+    /// A wake-up without a notification (a signal, a spurious wake) goes
+    /// back to waiting for the rest of `timeout`.
     pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        let deadline = crate::monotonic_ns() + timeout.as_nanos() as u64;
         let mut got = false;
-        self.listener
-            .timed_wait(|_| got = true, timeout)
-            .map_err(|e| err("wait on", &self.name, e))?;
+        loop {
+            let left = deadline.saturating_sub(crate::monotonic_ns());
+            self.listener
+                .timed_wait(|_| got = true, Duration::from_nanos(left))
+                .map_err(|e| err("wait on", &self.name, e))?;
+            if got || left == 0 || crate::shutdown::requested() {
+                break;
+            }
+        }
         if got {
             self.drain_events()?;
         }

@@ -20,11 +20,13 @@ pub fn target_dir() -> PathBuf {
 
 /// Path of a workspace binary, building it (same profile) if it is missing.
 pub fn bin(name: &str) -> PathBuf {
+    static BUILD: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let path = target_dir().join(name);
+    let _one_build_at_a_time = BUILD.lock().unwrap_or_else(|e| e.into_inner());
     if !path.exists() {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args(["build", "--bins", "--workspace"]);
+        cmd.args(["build", "--bins", "--workspace", "--quiet"]);
         if target_dir().ends_with("release") {
             cmd.arg("--release");
         }
@@ -171,4 +173,80 @@ pub fn acquisition(port: &Path, instance: &str, extra: &[&str]) -> Proc {
     cmd.env("RUST_LOG", std::env::var("FDI_TEST_LOG").unwrap_or_else(|_| "warn".into()));
     cmd.arg("--port").arg(port).args(["--instance", instance]).args(extra);
     Proc::spawn("acquisition", cmd)
+}
+
+/// One row of the launcher's `timeline.csv`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row {
+    /// Frame sequence number.
+    pub seq: u64,
+    /// Motor time [s].
+    pub t: f64,
+    /// True class, −1 if the frame had no truth.
+    pub truth: i32,
+    /// Reported class.
+    pub reported: i32,
+    /// R̂ [Ω].
+    pub r_ohm: f64,
+}
+
+/// Runs `fdi demo --fast` on `scenario` and returns its timeline and summary.
+pub fn demo_fast(tag: &str, scenario: &str, seed: u64) -> (Vec<Row>, String) {
+    let dir = TempDir::new(tag);
+    let inst = instance(tag);
+    let mut cmd = Command::new(bin("fdi"));
+    cmd.args([
+        "demo",
+        "--fast",
+        "--screen",
+        "off",
+        "--scenario",
+        scenario,
+        "--seed",
+        &seed.to_string(),
+    ])
+    .args(["--instance", &inst])
+    .arg("--out")
+    .arg(dir.path());
+    let mut p = Proc::spawn("fdi demo", cmd);
+    let mut out = String::new();
+    use std::io::Read;
+    p.child.stdout.take().expect("stdout").read_to_string(&mut out).expect("reading fdi's output");
+    let st = p.wait();
+    assert!(st.success(), "fdi demo failed ({st}):\n{out}");
+    let text = std::fs::read_to_string(dir.join("timeline.csv")).expect("timeline.csv");
+    let rows = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Row {
+                seq: f[0].parse().unwrap(),
+                t: f[1].parse().unwrap(),
+                truth: f[2].parse().unwrap(),
+                reported: f[3].parse().unwrap(),
+                r_ohm: f[5].parse().unwrap(),
+            }
+        })
+        .collect();
+    (rows, out)
+}
+
+/// Starts `name` (a workspace binary) with `args`, logs at warn.
+pub fn process(name: &str, args: &[&str]) -> Proc {
+    let mut cmd = Command::new(bin(name));
+    cmd.env("RUST_LOG", std::env::var("FDI_TEST_LOG").unwrap_or_else(|_| "warn".into()));
+    cmd.args(args);
+    Proc::spawn(name, cmd)
+}
+
+/// Runs `name` with `args` to its end; returns (success, stderr).
+pub fn run_to_end(name: &str, args: &[&str]) -> (bool, String) {
+    let out = Command::new(bin(name))
+        .args(args)
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap_or_else(|e| panic!("running {name}: {e}"));
+    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
 }

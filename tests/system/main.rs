@@ -4,3 +4,5 @@
 
 mod acquisition;
 mod board_sim;
+mod pipeline;
+mod resilience;

@@ -321,6 +321,10 @@ pub fn run(cfg: SimConfig, mut on_ready: impl FnMut(&str)) -> Result<SimSummary,
         summary.frames_sent += 1;
         summary.bytes_sent += bytes.len() as u64;
     }
+    if shutdown::requested() {
+        tracing::info!(frames = summary.frames_sent, "stopping on a signal");
+        return Ok(summary);
+    }
     tracing::info!(frames = summary.frames_sent, "scenario over, waiting for token return");
     let deadline = monotonic_ns() + cfg.linger.as_nanos() as u64;
     while !shutdown::requested() && monotonic_ns() < deadline {

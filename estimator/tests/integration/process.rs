@@ -128,9 +128,11 @@ fn one_estimate_per_frame_converges_counts_and_resumes_after_sigterm() {
     for (e, f) in got.iter().zip(&sent).skip(1) {
         assert_eq!(e.seq, f.seq);
         let mut expect = f.stamps;
+        expect.frame_received_ns = e.stamps.frame_received_ns;
         expect.estimate_published_ns = e.stamps.estimate_published_ns;
         assert_eq!(e.stamps, expect, "frame stamps copied");
-        assert!(e.stamps.estimate_published_ns >= f.stamps.frame_published_ns);
+        assert!(e.stamps.frame_received_ns >= f.stamps.frame_published_ns);
+        assert!(e.stamps.estimate_published_ns >= e.stamps.frame_received_ns);
         if f.pwm < 0.05 {
             assert_eq!(e.updated, 0, "low-pwm frame {} must not update", f.seq);
         }
