@@ -12,30 +12,38 @@ use std::time::Duration;
 pub const BINARIES: [&str; 4] = ["board-sim", "acquisition", "estimator", "classifier"];
 
 /// Where the process binaries are: beside the launcher. Under `cargo run`
-/// the ones not yet built are built first (same profile), so a fresh clone
-/// needs nothing but `cargo run --release -- demo`.
+/// they are (re)built first with the launcher's profile, so a fresh clone
+/// needs nothing but `cargo run --release -- demo` and a stale binary is
+/// never run.
 pub fn binaries_dir() -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe()?;
     let dir = exe.parent().map(Path::to_owned).unwrap_or_default();
+    if let Ok(cargo) = std::env::var("CARGO") {
+        let mut cmd = Command::new(cargo);
+        cmd.args([
+            "build",
+            "--quiet",
+            "--bins",
+            "-p",
+            "acquisition",
+            "-p",
+            "estimator",
+            "-p",
+            "classifier",
+        ]);
+        if dir.ends_with("release") {
+            cmd.arg("--release");
+        }
+        let st = cmd.status()?;
+        anyhow::ensure!(st.success(), "building the process binaries failed");
+    }
     let missing: Vec<&str> = BINARIES.iter().copied().filter(|b| !dir.join(b).exists()).collect();
-    if missing.is_empty() {
-        return Ok(dir);
-    }
-    let Ok(cargo) = std::env::var("CARGO") else {
-        anyhow::bail!(
-            "{} not found beside {}; install all five binaries in one directory",
-            missing.join(", "),
-            exe.display()
-        );
-    };
-    eprintln!("fdi: building {} ...", missing.join(", "));
-    let mut cmd = Command::new(cargo);
-    cmd.args(["build", "--bins", "-p", "acquisition", "-p", "estimator", "-p", "classifier"]);
-    if dir.ends_with("release") {
-        cmd.arg("--release");
-    }
-    let st = cmd.status()?;
-    anyhow::ensure!(st.success(), "building the process binaries failed");
+    anyhow::ensure!(
+        missing.is_empty(),
+        "{} not found beside {}; install all five binaries in one directory",
+        missing.join(", "),
+        exe.display()
+    );
     Ok(dir)
 }
 

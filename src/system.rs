@@ -189,6 +189,7 @@ impl Observer {
     /// truth first, then frames, then diagnoses (the order they were made in).
     fn poll(&mut self, wait: Duration) -> anyhow::Result<usize> {
         self.diagnosis.wait(wait)?;
+        self.attach()?;
         self.take_truth()?;
         self.take_frames()?;
         let mut n = 0;
@@ -334,6 +335,10 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         opts.out.join("frames.csv").display().to_string(),
     ];
     common(&mut a);
+    if lossless {
+        // The estimator and this launcher: both must see the first frame.
+        a.extend([arg("--wait-subscribers"), arg("2")]);
+    }
     procs.push(Proc::start(
         "acquisition",
         &bins.join("acquisition"),
@@ -368,7 +373,7 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     let mut failure: Option<String> = None;
     let mut usage_seen: Vec<(&'static str, Option<(Duration, u64)>)> = Vec::new();
     loop {
-        let n = obs.poll(Duration::from_millis(200))?;
+        let n = obs.poll(Duration::from_millis(50))?;
         let now = monotonic_ns();
         if n > 0 {
             last_diag_ns = now;
@@ -417,6 +422,21 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         }
     }
     let _ = obs.poll(Duration::from_millis(1));
+    // The last, partial interval.
+    let now = monotonic_ns();
+    for (h, tag) in obs.latency.interval.iter_mut().zip(tags) {
+        if !h.is_empty() {
+            let start = Duration::from_nanos(interval_start_ns - start_ns);
+            hlog.write_histogram(
+                h,
+                start,
+                Duration::from_nanos(now - interval_start_ns),
+                Tag::new(tag),
+            )
+            .map_err(|e| anyhow::anyhow!("writing latency.hlog: {e:?}"))?;
+            h.reset();
+        }
+    }
     drop(hlog);
 
     let mut summary = String::new();

@@ -41,6 +41,10 @@ struct Args {
     /// Stop after this many valid frames.
     #[arg(long)]
     max_frames: Option<u64>,
+    /// Before the first request, wait for this many subscribers of the
+    /// frames (with --lossless, so that none misses the first frames).
+    #[arg(long, default_value_t = 0)]
+    wait_subscribers: usize,
 }
 
 fn main() {
@@ -83,6 +87,7 @@ fn real_main() -> anyhow::Result<()> {
         lossless: args.lossless,
         record: args.record,
         max_frames: args.max_frames,
+        wait_subscribers: args.wait_subscribers,
     };
     let summary = run(&cfg)?;
     tracing::debug!(?summary, "done");

@@ -181,6 +181,7 @@ fn pubsub_service<T: core::fmt::Debug + ZeroCopySend + 'static>(
 pub struct Outlet<T: core::fmt::Debug + ZeroCopySend + 'static> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     name: String,
 }
 
@@ -215,7 +216,30 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Outlet<T> {
             .notifier_builder()
             .create()
             .map_err(|e| err("create notifier", &name, e))?;
-        Ok(Self { publisher, notifier, name })
+        Ok(Self { publisher, notifier, factory, name })
+    }
+
+    /// Subscribers registered on the service now.
+    pub fn subscribers(&self) -> usize {
+        self.factory.dynamic_config().number_of_subscribers()
+    }
+
+    /// For a lossless run: waits until at least `n` subscribers exist, then
+    /// `grace` more for them to attach (they are woken by this publisher's
+    /// creation, see [`SUBSCRIBER_BUFFER`]). Returns early on shutdown;
+    /// returns false if `timeout` passed first.
+    pub fn wait_for_subscribers(&self, n: usize, grace: Duration, timeout: Duration) -> bool {
+        let deadline = crate::monotonic_ns() + timeout.as_nanos() as u64;
+        while self.subscribers() < n {
+            if crate::shutdown::requested() || crate::monotonic_ns() > deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // Wake them (again) and give them time to attach.
+        let _ = self.notifier.notify_with_custom_event_id(EventId::new(EVENT_PUBLISHER_CREATED));
+        std::thread::sleep(grace);
+        true
     }
 
     /// Writes `value` into a loaned sample, sends it and notifies. Returns
@@ -293,10 +317,17 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
         let mut got = false;
         loop {
             let left = deadline.saturating_sub(crate::monotonic_ns());
+            if left < 1_000 {
+                // A zero timeout would block for good (SO_RCVTIMEO 0): look only.
+                self.listener
+                    .try_wait(|_| got = true)
+                    .map_err(|e| err("wait on", &self.name, e))?;
+                break;
+            }
             self.listener
                 .timed_wait(|_| got = true, Duration::from_nanos(left))
                 .map_err(|e| err("wait on", &self.name, e))?;
-            if got || left == 0 || crate::shutdown::requested() {
+            if got || crate::shutdown::requested() {
                 break;
             }
         }

@@ -18,12 +18,12 @@ pub fn target_dir() -> PathBuf {
     exe.parent().and_then(Path::parent).expect("target dir").to_owned()
 }
 
-/// Path of a workspace binary, building it (same profile) if it is missing.
+/// Path of a workspace binary. The first call in a test process builds
+/// every binary of the workspace with the test's profile (a no-op when they
+/// are fresh), so a test never runs a stale or missing binary.
 pub fn bin(name: &str) -> PathBuf {
-    static BUILD: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let path = target_dir().join(name);
-    let _one_build_at_a_time = BUILD.lock().unwrap_or_else(|e| e.into_inner());
-    if !path.exists() {
+    static BUILD: std::sync::Once = std::sync::Once::new();
+    BUILD.call_once(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.args(["build", "--bins", "--workspace", "--quiet"]);
@@ -32,7 +32,8 @@ pub fn bin(name: &str) -> PathBuf {
         }
         let st = cmd.status().expect("running cargo build");
         assert!(st.success(), "cargo build of the binaries failed");
-    }
+    });
+    let path = target_dir().join(name);
     assert!(path.exists(), "{} not built", path.display());
     path
 }
@@ -190,8 +191,25 @@ pub struct Row {
     pub r_ohm: f64,
 }
 
+/// What `fdi demo --fast` left: its timeline, printed summary and latency log.
+#[derive(Debug)]
+pub struct Demo {
+    /// `timeline.csv`.
+    pub rows: Vec<Row>,
+    /// What it printed.
+    pub summary: String,
+    /// `latency.hlog`.
+    pub hlog: Vec<u8>,
+}
+
 /// Runs `fdi demo --fast` on `scenario` and returns its timeline and summary.
 pub fn demo_fast(tag: &str, scenario: &str, seed: u64) -> (Vec<Row>, String) {
+    let d = demo(tag, scenario, seed);
+    (d.rows, d.summary)
+}
+
+/// Runs `fdi demo --fast` on `scenario`.
+pub fn demo(tag: &str, scenario: &str, seed: u64) -> Demo {
     let dir = TempDir::new(tag);
     let inst = instance(tag);
     let mut cmd = Command::new(bin("fdi"));
@@ -229,7 +247,8 @@ pub fn demo_fast(tag: &str, scenario: &str, seed: u64) -> (Vec<Row>, String) {
             }
         })
         .collect();
-    (rows, out)
+    let hlog = std::fs::read(dir.join("latency.hlog")).expect("latency.hlog");
+    Demo { rows, summary: out, hlog }
 }
 
 /// Starts `name` (a workspace binary) with `args`, logs at warn.

@@ -40,7 +40,7 @@ fn run_fast(tag: &str, scenario: &str, extra_sim: &[&str]) -> Run {
     let mut sim = board_sim(&link, &inst, &args);
     // Attach before data flows (see shared::ipc::SUBSCRIBER_BUFFER).
     truth_in.attach().unwrap();
-    let mut acq = acquisition(&link, &inst, &["--lossless"]);
+    let mut acq = acquisition(&link, &inst, &["--lossless", "--wait-subscribers", "1"]);
     assert!(
         frames_in.wait(Duration::from_secs(30)).unwrap(),
         "acquisition's publisher never appeared"

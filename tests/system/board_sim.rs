@@ -51,7 +51,7 @@ fn fast_mode_sends_every_frame_the_truth_describes() {
     let truth = Inlet::<Truth>::open(&node, &inst, Topic::Truth).unwrap();
     let link = dir.join("tty");
     let scenario = constant_scenario(&dir, 0, 60.0);
-    let mut sim = board_sim(&link, &inst, &["--fast", "--scenario", &scenario, "--linger", "0"]);
+    let mut sim = board_sim(&link, &inst, &["--fast", "--scenario", &scenario, "--linger", "30"]);
     let mut frames = Vec::new();
     let mut truths = Vec::new();
     let dec = read_frames(&link, 3000, |f| {
@@ -96,7 +96,7 @@ fn same_seed_gives_the_same_bytes() {
                 seed,
                 "--no-truth",
                 "--linger",
-                "0",
+                "30",
             ],
         );
         let mut frames = Vec::new();
@@ -128,7 +128,7 @@ fn paper_profile_meets_table_4() {
         let mut sim = board_sim(
             &link,
             &inst,
-            &["--fast", "--scenario", &scenario, "--no-truth", "--linger", "0"],
+            &["--fast", "--scenario", &scenario, "--no-truth", "--linger", "30"],
         );
         let mut ss = SteadyState::new(0.9999, 24.0, 10_000);
         read_frames(&link, 30_000, |f| ss.add(&f));

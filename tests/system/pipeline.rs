@@ -4,7 +4,9 @@
 
 use std::time::Duration;
 
-use fdi_tests::{Row, TempDir, demo_fast, watchdog};
+use fdi_tests::{Row, TempDir, demo, demo_fast, watchdog};
+use hdrhistogram::serialization::Deserializer;
+use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 
 /// Injection instants of `paper-1` and the class before / after.
 const PAPER_1: [(f64, i32, i32); 2] = [(300.0, 0, 1), (600.0, 1, 2)];
@@ -21,10 +23,54 @@ fn check_paper_1(rows: &[Row], summary: &str) {
 #[test]
 fn paper_1_finds_both_resistance_faults() {
     let _w = watchdog("paper_1_finds_both_resistance_faults", Duration::from_secs(300));
-    let (rows, summary) = demo_fast("pipe-p1", "paper-1", 1);
-    eprintln!("{summary}");
-    assert!(rows.iter().all(|r| r.truth >= 0), "every diagnosis joins a frame the board sent");
-    check_paper_1(&rows, &summary);
+    let d = demo("pipe-p1", "paper-1", 1);
+    eprintln!("{}", d.summary);
+    assert!(d.rows.iter().all(|r| r.truth >= 0), "every diagnosis joins a frame the board sent");
+    check_paper_1(&d.rows, &d.summary);
+    // The .hlog reads back as an HdrHistogram interval log: the end-to-end
+    // intervals hold one value per diagnosis.
+    let mut de = Deserializer::new();
+    let mut e2e = 0;
+    let mut tags = std::collections::BTreeSet::new();
+    for entry in IntervalLogIterator::new(&d.hlog) {
+        if let LogEntry::Interval(h) = entry.expect("valid interval log") {
+            let tag = h.tag().expect("tagged").as_str().to_owned();
+            let bytes = base64_decode(h.encoded_histogram());
+            let hist: hdrhistogram::Histogram<u64> =
+                de.deserialize(&mut &bytes[..]).expect("histogram");
+            if tag == "end-to-end" {
+                e2e += hist.len();
+            }
+            tags.insert(tag);
+        }
+    }
+    assert_eq!(e2e, 45_000, "end-to-end histogram counts every diagnosis");
+    assert!(
+        tags.contains("wire") && tags.contains("estimator") && tags.contains("hop-frames"),
+        "{tags:?}"
+    );
+}
+
+/// Standard base64 (the interval log's encoding of each histogram).
+fn base64_decode(s: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    };
+    let bytes: Vec<u8> = s.bytes().filter(|&c| c != b'=').collect();
+    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
+    for chunk in bytes.chunks(4) {
+        let v: Vec<u32> = chunk.iter().map(|&c| u32::from(val(c))).collect();
+        let n = v.iter().enumerate().fold(0u32, |acc, (i, &x)| acc | (x << (18 - 6 * i)));
+        for i in 0..chunk.len() - 1 {
+            out.push((n >> (16 - 8 * i)) as u8);
+        }
+    }
+    out
 }
 
 #[test]

@@ -95,4 +95,7 @@ pub struct AcqConfig {
     pub record: Option<std::path::PathBuf>,
     /// Stop after this many valid frames (tests, recordings). By default, none.
     pub max_frames: Option<u64>,
+    /// Before the first request, wait for this many subscribers of the
+    /// frames (lossless runs, so none misses the first frames). By default, 0.
+    pub wait_subscribers: usize,
 }

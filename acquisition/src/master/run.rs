@@ -129,6 +129,20 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
     // The first open is the engineer's: a wrong path is fatal. After that a
     // vanished port is a link fault, reopened with backoff.
     let mut line = Some(open(cfg)?);
+    if cfg.wait_subscribers > 0 {
+        tracing::info!(n = cfg.wait_subscribers, "waiting for subscribers before the request");
+        if !frames_out.wait_for_subscribers(
+            cfg.wait_subscribers,
+            Duration::from_millis(300),
+            Duration::from_secs(30),
+        ) {
+            tracing::warn!(
+                n = cfg.wait_subscribers,
+                have = frames_out.subscribers(),
+                "subscribers did not come; starting anyway"
+            );
+        }
+    }
     let mut h = LinkHealth::default();
     let mut dec = FrameDecoder::new();
     let mut times = ReadTimes::new();
