@@ -11,9 +11,11 @@
 //!   frames, diagnoses and truth, stops everything cleanly, and writes the
 //!   summary ([`report`]) and the latency histograms ([`latency`]).
 //! - [`procs`] finds, starts and stops the process binaries.
+//! - [`plots`] draws the run as PNG (the paper's Fig. 8 and 9, and the latency).
 #![warn(missing_docs)]
 
 pub mod latency;
+pub mod plots;
 pub mod procs;
 pub mod report;
 pub mod system;

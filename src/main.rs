@@ -83,6 +83,9 @@ struct Common {
     /// Screen: auto (dashboard on a terminal, plain lines otherwise), tui, plain, off.
     #[arg(long, default_value = "auto")]
     screen: String,
+    /// Do not draw the PNG plots at the end.
+    #[arg(long)]
+    no_plots: bool,
 }
 
 fn screen(s: &str, default_off: bool) -> anyhow::Result<Screen> {
@@ -121,6 +124,7 @@ fn options(
         duration: None,
         log: None,
         period_ms: 20,
+        plots: !c.no_plots,
     })
 }
 

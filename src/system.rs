@@ -64,6 +64,8 @@ pub struct RunOptions {
     pub log: Option<PathBuf>,
     /// Frame period [ms] (the latency budget).
     pub period_ms: u8,
+    /// Draw the PNG plots at the end.
+    pub plots: bool,
 }
 
 /// What a run measured.
@@ -500,6 +502,21 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         let _ = writeln!(summary, "\nSTOPPED EARLY: {f}");
     }
     write_timeline(&opts.out.join("timeline.csv"), &obs.records)?;
+    if opts.plots {
+        match crate::plots::draw_all(&opts.out, &obs.records, &obs.latency) {
+            Ok(files) => {
+                let names: Vec<String> = files
+                    .iter()
+                    .filter_map(|f| f.file_name())
+                    .map(|f| f.to_string_lossy().into_owned())
+                    .collect();
+                let _ = writeln!(summary, "Plots: {}", names.join(", "));
+            }
+            Err(e) => {
+                let _ = writeln!(summary, "Plots: {e}");
+            }
+        }
+    }
     std::fs::write(opts.out.join("summary.txt"), &summary)?;
     let result = RunResult {
         records: obs.records,

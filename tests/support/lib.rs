@@ -200,6 +200,8 @@ pub struct Demo {
     pub summary: String,
     /// `latency.hlog`.
     pub hlog: Vec<u8>,
+    /// The PNG plots that were written (name, first bytes).
+    pub plots: Vec<(String, Vec<u8>)>,
 }
 
 /// Runs `fdi demo --fast` on `scenario` and returns its timeline and summary.
@@ -248,7 +250,13 @@ pub fn demo(tag: &str, scenario: &str, seed: u64) -> Demo {
         })
         .collect();
     let hlog = std::fs::read(dir.join("latency.hlog")).expect("latency.hlog");
-    Demo { rows, summary: out, hlog }
+    let plots = ["estimates.png", "classes.png", "latency.png"]
+        .iter()
+        .filter_map(|n| {
+            std::fs::read(dir.join(n)).ok().map(|b| (n.to_string(), b[..8.min(b.len())].to_vec()))
+        })
+        .collect();
+    Demo { rows, summary: out, hlog, plots }
 }
 
 /// Starts `name` (a workspace binary) with `args`, logs at warn.

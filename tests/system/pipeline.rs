@@ -45,6 +45,13 @@ fn paper_1_finds_both_resistance_faults() {
         }
     }
     assert_eq!(e2e, 45_000, "end-to-end histogram counts every diagnosis");
+    // The three plots are PNG files (where the machine has a font for them).
+    if std::path::Path::new("/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf").exists() {
+        assert_eq!(d.plots.len(), 3, "{}", d.summary);
+        for (name, magic) in &d.plots {
+            assert_eq!(&magic[..], b"\x89PNG\r\n\x1a\n", "{name} is not a PNG");
+        }
+    }
     assert!(
         tags.contains("wire") && tags.contains("estimator") && tags.contains("hop-frames"),
         "{tags:?}"
