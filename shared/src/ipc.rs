@@ -324,9 +324,12 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
                     .map_err(|e| err("wait on", &self.name, e))?;
                 break;
             }
-            self.listener
-                .timed_wait(|_| got = true, Duration::from_nanos(left))
-                .map_err(|e| err("wait on", &self.name, e))?;
+            match self.listener.timed_wait(|_| got = true, Duration::from_nanos(left)) {
+                Ok(_) => {}
+                // A signal (SIGINT, SIGCHLD …) ends the wait early: not a failure.
+                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(err("wait on", &self.name, e)),
+            }
             if got || crate::shutdown::requested() {
                 break;
             }
@@ -392,10 +395,18 @@ mod lossless_tests {
             let node = super::node("ipc-lossless-tx").unwrap();
             let outlet =
                 Outlet::<Truth>::open(&node, &inst, Topic::Truth, Delivery::Lossless).unwrap();
+            // The lossless start-up protocol: subscribers first, time to attach.
+            assert!(outlet.wait_for_subscribers(
+                1,
+                Duration::from_millis(100),
+                Duration::from_secs(10)
+            ));
             for seq in 0..3000 {
                 outlet.send(Truth { seq, ..Truth::default() }).unwrap();
             }
         });
+        // Woken by the publisher's creation, and attached by the wait.
+        assert!(inlet.wait(Duration::from_secs(10)).unwrap());
         let mut got = Vec::new();
         while got.len() < 3000 {
             std::thread::sleep(Duration::from_millis(5));
