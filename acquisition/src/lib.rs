@@ -9,6 +9,20 @@
 //! - [`transport`]: the serial line behind the [`transport::Transport`] trait.
 #![warn(missing_docs)]
 
+/// Logs to stderr through `tracing` (colour only on a terminal); `RUST_LOG`
+/// filters, info by default. Levels: error = fatal or data lost, warn =
+/// degraded but running, info = lifecycle, debug = periodic stats, trace =
+/// per frame.
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .init();
+}
+
 pub mod master;
 pub mod sim;
 pub mod transport;
