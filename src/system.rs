@@ -495,7 +495,8 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     }
     let _ = writeln!(
         summary,
-        "\nFiles in {}: diagnosis.csv, timeline.csv, frames.csv, latency.hlog, summary.txt, *.log",
+        "\nDiagnosis log: {}\nFiles in {}: timeline.csv, frames.csv, latency.hlog, summary.txt, *.log",
+        diag_log.display(),
         opts.out.display()
     );
     if let Some(f) = &failure {
