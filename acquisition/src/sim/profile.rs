@@ -157,36 +157,18 @@ impl Profile {
     pub fn ideal() -> Self {
         let g = 9.80665;
         let pulley_m = 0.01;
+        // The rig (inertia, friction, drive, sensors) is the paper profile's.
+        let rig = Self::paper();
         Self {
             name: "ideal",
-            motor: MotorParams {
-                r20_ohm: 2.14,
-                ke_v_per_rpm: 0.04,
-                l_h: 6e-3,
-                kt_nm_per_a: 0.175,
-                j_kgm2: 3.4e-3,
-                coulomb_nm: 0.10,
-                viscous_nm_s: 2e-4,
-                pole_pairs: 4,
-            },
-            thermal: ThermalParams { r_th_k_per_w: 6.0, tau_s: 400.0, ambient_c: 20.0 },
-            supply_v: 24.0,
-            excitation: Excitation {
-                base_duty: 0.5,
-                speed_setpoint_rpm: Some(360.0),
-                speed_loop_tau_s: 5.0,
-                amplitude: 0.05,
-                bit_frames: 1,
-            },
+            motor: MotorParams { r20_ohm: 2.14, ke_v_per_rpm: 0.04, ..rig.motor },
+            thermal: ThermalParams { ambient_c: 20.0, ..rig.thermal },
             wander: Wander {
                 supply_cycle_amp: 0.0,
-                supply_cycle_s: 400.0,
                 supply_rel_sigma: 0.0,
-                supply_tau_s: 40.0,
                 ambient_sigma_k: 0.0,
-                ambient_tau_s: 120.0,
+                ..rig.wander
             },
-            noise: Noise { ib_sigma_a: 0.006, phase_sigma_a: 0.02, rpm_sigma: 1.0 },
             faults: [
                 FaultEffect { added_r_ohm: 0.0, load_nm: 0.0 },
                 FaultEffect { added_r_ohm: 2.0 * 2.0 / 3.0, load_nm: 0.0 },
@@ -194,7 +176,7 @@ impl Profile {
                 FaultEffect { added_r_ohm: 0.0, load_nm: 1.0 * g * pulley_m },
                 FaultEffect { added_r_ohm: 0.0, load_nm: 2.0 * g * pulley_m },
             ],
-            substeps: 40,
+            ..rig
         }
     }
 }
