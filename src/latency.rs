@@ -25,7 +25,7 @@ fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, MAX_NS, 3).expect("valid bounds")
 }
 
-/// The stage durations of one diagnosis [ns]; `sample_ns` is the true
+/// The stage durations of one diagnosis (ns); `sample_ns` is the true
 /// sample instant (board-sim's truth) or the frame's own estimate of it.
 pub fn stage_ns(s: &Stamps, sample_ns: u64, received_ns: u64) -> [u64; 8] {
     let d = |a: u64, b: u64| b.saturating_sub(a);

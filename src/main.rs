@@ -71,10 +71,10 @@ enum Bench {
 
 #[derive(Debug, clap::Args)]
 struct Common {
-    /// Instance name (services fdi/<instance>/…). Default: motor0 for run, demo-<pid> otherwise.
+    /// Instance name (services fdi/INSTANCE/…). Default: motor0 for run, demo-PID otherwise.
     #[arg(long)]
     instance: Option<String>,
-    /// Directory for logs, records, histograms and the summary. Default: runs/<instance>-<time>.
+    /// Directory for logs, records, histograms and the summary. Default: runs/INSTANCE-TIME.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Config file handed to every process.

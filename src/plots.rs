@@ -15,7 +15,7 @@ use plotters::prelude::*;
 use crate::latency::{E2E, Latency, STAGES};
 use crate::report::Record;
 
-/// Table 4 of the paper on R: mean [Ω] and variance [Ω²] per class.
+/// Table 4 of the paper on R: mean (Ω) and variance (Ω²) per class.
 const TABLE_4: [(f64, f64); 5] = [
     (2.1819, 8.6493e-4),
     (2.3264, 6.4188e-4),

@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 pub struct Record {
     /// The frame's sequence number.
     pub seq: u64,
-    /// Motor time of its sample [s] (board-sim), or time since the first sample.
+    /// Motor time of its sample (s) (board-sim), or time since the first sample.
     pub motor_time_s: f64,
     /// True class (board-sim), or −1 when unknown.
     pub true_class: i32,
@@ -16,11 +16,11 @@ pub struct Record {
     pub reported: i32,
     /// Class of this estimate alone.
     pub instant: i32,
-    /// R̂ [Ω].
+    /// R̂ (Ω).
     pub r_ohm: f64,
-    /// K̂_E [V/rpm].
+    /// K̂_E (V/rpm).
     pub ke_v_per_rpm: f64,
-    /// Sample → diagnosis published [ns].
+    /// Sample → diagnosis published (ns).
     pub e2e_ns: u64,
 }
 
@@ -34,11 +34,11 @@ pub struct Segment {
     pub class: i32,
     /// Class of the stretch before (−1 for the first).
     pub previous: i32,
-    /// Start and end motor time [s].
+    /// Start and end motor time (s).
     pub start_s: f64,
-    /// End motor time [s].
+    /// End motor time (s).
     pub end_s: f64,
-    /// Delay from the start to the first report of `class` [s].
+    /// Delay from the start to the first report of `class` (s).
     pub first_report_s: Option<f64>,
     /// Share of diagnoses reporting `class` from `start + settle` to the end.
     pub steady_share: Option<f64>,

@@ -62,7 +62,7 @@ pub struct RunOptions {
     pub duration: Option<f64>,
     /// Diagnosis log file; by default `<out>/diagnosis.csv`.
     pub log: Option<PathBuf>,
-    /// Frame period [ms] (the latency budget).
+    /// Frame period (ms) (the latency budget).
     pub period_ms: u8,
     /// Draw the PNG plots at the end.
     pub plots: bool,

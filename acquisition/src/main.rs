@@ -12,17 +12,17 @@ use clap::Parser;
 use shared::Scaling;
 
 /// Reads one smart network board over a serial line and publishes every
-/// valid frame on fdi/<instance>/frames.
+/// valid frame on fdi/INSTANCE/frames.
 #[derive(Debug, Parser)]
 #[command(name = "acquisition", version)]
 struct Args {
-    /// Serial device (or a board-sim --link path). Overrides [link] port.
+    /// Serial device (or a board-sim --link path). Overrides `[link]` port.
     #[arg(long)]
     port: Option<String>,
-    /// Config file (TOML): tables [link] and [scaling].
+    /// Config file (TOML): tables `[link]` and `[scaling]`.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Instance name: services fdi/<instance>/….
+    /// Instance name: services fdi/INSTANCE/….
     #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     instance: String,
     /// Write the decoded frames as CSV (the estimator's replay input).
@@ -32,10 +32,10 @@ struct Args {
     /// board-sim --fast runs; never on a real board).
     #[arg(long)]
     lossless: bool,
-    /// Line rate. Overrides [link] baud.
+    /// Line rate. Overrides `[link]` baud.
     #[arg(long)]
     baud: Option<u32>,
-    /// Frame period [ms] asked of the board. Overrides [link] period_ms.
+    /// Frame period (ms) asked of the board. Overrides `[link]` period_ms.
     #[arg(long)]
     period_ms: Option<u8>,
     /// Stop after this many valid frames.

@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use classifier::{ClassifierConfig, Feature, Model, Overrides, Priors, ScreenMode, Settings};
 
 /// Gaussian Bayes fault diagnosis of a BLDC motor (paper eq. 19–22):
-/// subscribes fdi/<instance>/estimates, publishes fdi/<instance>/diagnosis,
+/// subscribes fdi/INSTANCE/estimates, publishes fdi/INSTANCE/diagnosis,
 /// shows a dashboard (or plain lines) and writes a diagnosis log.
 #[derive(Debug, Parser)]
 #[command(name = "classifier", version)]
@@ -22,10 +22,10 @@ struct Cli {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Instance name: services are fdi/<instance>/….
+    /// Instance name: services are fdi/INSTANCE/….
     #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     instance: String,
-    /// Config file (TOML); this process reads [classifier].
+    /// Config file (TOML); this process reads `[classifier]`.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Model: `paper` (Table 4 on R, the default) or a model file.

@@ -37,7 +37,7 @@ use crate::error::{ClassDefect, ModelError};
 pub enum Feature {
     /// R̂ \[Ω\], column `r_ohm`.
     R,
-    /// K̂_E [V/rpm], column `ke_v_per_rpm`.
+    /// K̂_E (V/rpm), column `ke_v_per_rpm`.
     Ke,
 }
 

@@ -9,23 +9,23 @@ use clap::{Parser, Subcommand};
 use shared::Delivery;
 
 /// Fixed-period RLS of the motor's R and K_E (paper eq. 16–18): frames in on
-/// fdi/<instance>/frames, one estimate per frame out on fdi/<instance>/estimates.
+/// fdi/INSTANCE/frames, one estimate per frame out on fdi/INSTANCE/estimates.
 #[derive(Debug, Parser)]
 #[command(name = "estimator", version, args_conflicts_with_subcommands = true)]
 struct Cli {
-    /// Instance name: services fdi/<instance>/….
+    /// Instance name: services fdi/INSTANCE/….
     #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     instance: String,
-    /// Config file (TOML): tables [estimator], [estimator.realtime], [motor].
+    /// Config file (TOML): tables `[estimator]`, `[estimator.realtime]`, `[motor]`.
     #[arg(long, global = true)]
     config: Option<PathBuf>,
     /// Publish with back-pressure (nothing lost; for fast-mode test runs).
     #[arg(long)]
     lossless: bool,
-    /// Checkpoint file to resume from and write to (overrides [estimator] checkpoint).
+    /// Checkpoint file to resume from and write to (overrides `[estimator]` checkpoint).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// Checkpoint interval in ms (overrides [estimator] checkpoint_interval_ms; default 5000).
+    /// Checkpoint interval in ms (overrides `[estimator]` checkpoint_interval_ms; default 5000).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     checkpoint_interval_ms: Option<u64>,
     #[command(subcommand)]

@@ -85,15 +85,15 @@ pub struct Frame {
     pub stamps: Stamps,
     /// Codes as received.
     pub raw: RawCodes,
-    /// Phase 1 current [A].
+    /// Phase 1 current (A).
     pub ph1_a: f64,
-    /// Phase 2 current [A].
+    /// Phase 2 current (A).
     pub ph2_a: f64,
-    /// Bridge current i_b [A].
+    /// Bridge current i_b (A).
     pub ib_a: f64,
     /// PWM duty, 0–1.
     pub pwm: f64,
-    /// Rotor speed [rpm].
+    /// Rotor speed (rpm).
     pub rpm: f64,
 }
 
@@ -129,13 +129,13 @@ pub struct Estimate {
     pub seq: u64,
     /// The frame's stamps plus `estimate_published_ns`.
     pub stamps: Stamps,
-    /// R̂ [Ω] (θ₁, paper eq. 2).
+    /// R̂ (Ω) (θ₁, paper eq. 2).
     pub r_ohm: f64,
-    /// K̂_E [V/rpm] (θ₂).
+    /// K̂_E (V/rpm) (θ₂).
     pub ke_v_per_rpm: f64,
     /// Diagonal of the covariance P.
     pub p_diag: [f64; 2],
-    /// A-priori prediction error y − φᵀθ̂ [V] (eq. 16's bracket).
+    /// A-priori prediction error y − φᵀθ̂ (V) (eq. 16's bracket).
     pub prediction_error_v: f64,
     /// Excitation measure of the regressors (larger: better conditioned).
     pub excitation: f64,
@@ -156,9 +156,9 @@ pub struct Diagnosis {
     pub seq: u64,
     /// The estimate's stamps plus `diagnosis_published_ns`.
     pub stamps: Stamps,
-    /// R̂ classified [Ω].
+    /// R̂ classified (Ω).
     pub r_ohm: f64,
-    /// K̂_E [V/rpm].
+    /// K̂_E (V/rpm).
     pub ke_v_per_rpm: f64,
     /// Classes in use in the arrays below.
     pub n_classes: u32,
@@ -232,23 +232,23 @@ pub mod link_fault {
 pub struct Truth {
     /// Board frame index k, from 0 at the request.
     pub seq: u64,
-    /// Sample instant t_k on CLOCK_MONOTONIC [ns].
+    /// Sample instant t_k on CLOCK_MONOTONIC (ns).
     pub sample_ns: u64,
-    /// Motor time of the sample [s].
+    /// Motor time of the sample (s).
     pub motor_time_s: f64,
     /// True fault class.
     pub class: u32,
     /// [`link_fault`] bits: what the link did to this frame.
     pub link_fault: u32,
-    /// True R of the equivalent DC model, winding and fault resistance [Ω].
+    /// True R of the equivalent DC model, winding and fault resistance (Ω).
     pub r_ohm: f64,
-    /// True K_E [V/rpm].
+    /// True K_E (V/rpm).
     pub ke_v_per_rpm: f64,
-    /// Winding temperature [°C].
+    /// Winding temperature (°C).
     pub winding_c: f64,
-    /// True supply voltage [V] (the estimator assumes the configured one).
+    /// True supply voltage (V) (the estimator assumes the configured one).
     pub supply_v: f64,
-    /// Load torque [N·m].
+    /// Load torque (N·m).
     pub load_nm: f64,
     /// Frames in the whole scenario (the last has `seq == total_frames − 1`).
     pub total_frames: u64,

@@ -38,15 +38,15 @@ impl Default for Scaling {
 /// One frame in physical units.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Sample {
-    /// Phase 1 current [A].
+    /// Phase 1 current (A).
     pub ph1_a: f64,
-    /// Phase 2 current [A].
+    /// Phase 2 current (A).
     pub ph2_a: f64,
-    /// Bridge current i_b [A].
+    /// Bridge current i_b (A).
     pub ib_a: f64,
     /// PWM duty, 0–1.
     pub pwm: f64,
-    /// Rotor speed [rpm].
+    /// Rotor speed (rpm).
     pub rpm: f64,
 }
 

@@ -181,13 +181,13 @@ pub fn acquisition(port: &Path, instance: &str, extra: &[&str]) -> Proc {
 pub struct Row {
     /// Frame sequence number.
     pub seq: u64,
-    /// Motor time [s].
+    /// Motor time (s).
     pub t: f64,
     /// True class, −1 if the frame had no truth.
     pub truth: i32,
     /// Reported class.
     pub reported: i32,
-    /// R̂ [Ω].
+    /// R̂ (Ω).
     pub r_ohm: f64,
 }
 

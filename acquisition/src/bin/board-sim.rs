@@ -37,7 +37,7 @@ struct Args {
     /// Seed of all randomness (same seed, same bytes).
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Instance name: the truth goes out on fdi/<instance>/truth.
+    /// Instance name: the truth goes out on fdi/INSTANCE/truth.
     #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     instance: String,
     /// Do not publish the truth channel.
@@ -46,7 +46,7 @@ struct Args {
     /// Seconds to wait for token return after the scenario's end.
     #[arg(long, default_value_t = 10.0)]
     linger: f64,
-    /// Override the scenario's duration [s of motor time].
+    /// Override the scenario's duration (s of motor time).
     #[arg(long)]
     duration: Option<f64>,
 }

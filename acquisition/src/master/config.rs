@@ -12,18 +12,18 @@ pub struct LinkConfig {
     pub port: Option<String>,
     /// Line rate. By default, 19200 (SPEC §2).
     pub baud: u32,
-    /// Frame period asked of the board [ms], 1–255. By default, 20.
+    /// Frame period asked of the board (ms), 1–255. By default, 20.
     pub period_ms: u8,
     /// How late after its slot a frame may end before the slot counts as a
-    /// deadline miss [ms]. By default, 10.
+    /// deadline miss (ms). By default, 10.
     pub miss_tolerance_ms: f64,
     /// Consecutive misses after which the request is sent again (and again
     /// after as many more). By default, 25 (half a second at 20 ms).
     pub rerequest_after_misses: u32,
-    /// First wait before reopening a vanished port [ms]; doubles per
+    /// First wait before reopening a vanished port (ms); doubles per
     /// failure. By default, 100.
     pub reopen_backoff_min_ms: u64,
-    /// Longest wait between reopen attempts [ms]. By default, 2000.
+    /// Longest wait between reopen attempts (ms). By default, 2000.
     pub reopen_backoff_max_ms: u64,
     /// Ask the driver for ASYNC_LOW_LATENCY. By default, true.
     pub low_latency: bool,

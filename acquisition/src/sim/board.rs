@@ -1,7 +1,7 @@
 //! The smart network board as a frame generator: drives the motor with the
 //! PRBS-excited PWM, samples it every period, quantises like the real board
 //! (10-bit ADC, 1-byte PWM, 1-byte speed) and tells the truth of each frame.
-//! No I/O here: [`super::run`] puts the frames on a line.
+//! No I/O here: [`super::run()`] puts the frames on a line.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -76,7 +76,7 @@ pub struct Board {
     prbs: Prbs,
     supply: Ou,
     ambient: Ou,
-    /// Phase of the supply's plant cycle [rad].
+    /// Phase of the supply's plant cycle (rad).
     cycle_phase: f64,
     /// Duty around which the PRBS switches, moved by the speed loop.
     base_duty: f64,
@@ -150,7 +150,7 @@ impl Board {
         &self.profile
     }
 
-    /// Frame period [s].
+    /// Frame period (s).
     pub fn period_s(&self) -> f64 {
         self.period_s
     }

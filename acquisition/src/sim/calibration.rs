@@ -106,9 +106,9 @@ impl Welford {
 pub struct ClassStats {
     /// The class.
     pub class: u32,
-    /// R̂ [Ω].
+    /// R̂ (Ω).
     pub r: Stats,
-    /// K̂_E [V/rpm].
+    /// K̂_E (V/rpm).
     pub ke: Stats,
 }
 
@@ -182,7 +182,7 @@ pub fn run_class(
     ss.stats(class)
 }
 
-/// Table 4 of the paper (SPEC §4): per class, mean R [Ω] and variance [Ω²].
+/// Table 4 of the paper (SPEC §4): per class, mean R (Ω) and variance (Ω²).
 pub const TABLE_4: [(f64, f64); 5] = [
     (2.1819, 8.6493e-4),
     (2.3264, 6.4188e-4),

@@ -21,7 +21,7 @@ pub enum LinkAction {
     Silence,
     /// The line is down (the pseudo-terminal is closed) until `until_s`.
     Disconnect {
-        /// Motor time the line comes back [s].
+        /// Motor time the line comes back (s).
         until_s: f64,
     },
 }

@@ -14,7 +14,7 @@
 //! sub-step would allow for explicit Euler), the mechanical one by
 //! semi-implicit Euler, the thermal one once per frame.
 
-/// Copper's temperature coefficient of resistance [1/K] (0.39 %/K).
+/// Copper's temperature coefficient of resistance (1/K) (0.39 %/K).
 pub const COPPER_ALPHA_PER_K: f64 = 0.0039;
 
 const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
@@ -22,19 +22,19 @@ const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
 /// Electrical and mechanical constants of the equivalent DC motor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MotorParams {
-    /// Equivalent winding resistance R = 2/3 (R₁+R₂+R₃) at 20 °C [Ω] (paper eq. 23).
+    /// Equivalent winding resistance R = 2/3 (R₁+R₂+R₃) at 20 °C (Ω) (paper eq. 23).
     pub r20_ohm: f64,
-    /// Back-EMF constant K_E [V/rpm] (paper eq. 24).
+    /// Back-EMF constant K_E (V/rpm) (paper eq. 24).
     pub ke_v_per_rpm: f64,
-    /// Inductance L [H].
+    /// Inductance L (H).
     pub l_h: f64,
-    /// Torque constant K_T [N·m/A].
+    /// Torque constant K_T (N·m/A).
     pub kt_nm_per_a: f64,
-    /// Rotor and rig inertia J [kg·m²].
+    /// Rotor and rig inertia J (kg·m²).
     pub j_kgm2: f64,
-    /// Coulomb friction T_c [N·m].
+    /// Coulomb friction T_c (N·m).
     pub coulomb_nm: f64,
-    /// Viscous friction B [N·m per rad/s].
+    /// Viscous friction B (N·m per rad/s).
     pub viscous_nm_s: f64,
     /// Pole pairs (for the commutation of the phase currents).
     pub pole_pairs: u32,
@@ -43,24 +43,24 @@ pub struct MotorParams {
 /// The winding's thermal model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ThermalParams {
-    /// Thermal resistance winding → ambient [K/W].
+    /// Thermal resistance winding → ambient (K/W).
     pub r_th_k_per_w: f64,
-    /// Thermal time constant R_th·C_th [s].
+    /// Thermal time constant R_th·C_th (s).
     pub tau_s: f64,
-    /// Mean ambient temperature [°C].
+    /// Mean ambient temperature (°C).
     pub ambient_c: f64,
 }
 
 /// The instantaneous state of the motor.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct MotorState {
-    /// Average phase current ī [A].
+    /// Average phase current ī (A).
     pub i_a: f64,
-    /// Rotor speed [rad/s].
+    /// Rotor speed (rad/s).
     pub omega_rad_s: f64,
-    /// Electrical rotor angle [rad], wrapped to [0, 2π).
+    /// Electrical rotor angle (rad), wrapped to [0, 2π).
     pub theta_e: f64,
-    /// Winding temperature [°C].
+    /// Winding temperature (°C).
     pub winding_c: f64,
 }
 
@@ -74,13 +74,13 @@ impl MotorState {
 /// What drives the motor over one sub-step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Drive {
-    /// Bridge supply voltage actually present [V].
+    /// Bridge supply voltage actually present (V).
     pub supply_v: f64,
     /// PWM duty 0–1.
     pub duty: f64,
-    /// Resistance added in series by a fault [Ω] (outside the winding: it does not heat the coil).
+    /// Resistance added in series by a fault (Ω) (outside the winding: it does not heat the coil).
     pub added_r_ohm: f64,
-    /// Load torque [N·m].
+    /// Load torque (N·m).
     pub load_nm: f64,
 }
 
@@ -195,7 +195,7 @@ impl Motor {
         (a * self.state.i_a, b * self.state.i_a)
     }
 
-    /// Steady-state winding temperature for a mean ī² of `i2` [A²] at
+    /// Steady-state winding temperature for a mean ī² of `i2` (A²) at
     /// ambient `ambient_c`: T = T_amb + R_th i² R_20 (1 + α (T − 20)), solved for T.
     pub fn thermal_steady_state_c(&self, i2: f64, ambient_c: f64) -> f64 {
         let g = self.thermal.r_th_k_per_w * i2 * self.p.r20_ohm;

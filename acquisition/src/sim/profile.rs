@@ -9,9 +9,9 @@ pub const N_CLASSES: usize = 5;
 /// What a fault class does to the motor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FaultEffect {
-    /// Resistance added in series with the equivalent winding [Ω].
+    /// Resistance added in series with the equivalent winding (Ω).
     pub added_r_ohm: f64,
-    /// Load torque on the shaft [N·m].
+    /// Load torque on the shaft (N·m).
     pub load_nm: f64,
 }
 
@@ -23,9 +23,9 @@ pub struct FaultEffect {
 pub struct Excitation {
     /// Duty around which the PRBS switches at start-up (the speed loop moves it).
     pub base_duty: f64,
-    /// Speed set-point of the drive's loop [rpm]; `None`: open loop at `base_duty`.
+    /// Speed set-point of the drive's loop (rpm); `None`: open loop at `base_duty`.
     pub speed_setpoint_rpm: Option<f64>,
-    /// Time constant of the speed loop (integral action) [s].
+    /// Time constant of the speed loop (integral action) (s).
     pub speed_loop_tau_s: f64,
     /// Duty step either side of the base.
     pub amplitude: f64,
@@ -46,26 +46,26 @@ pub struct Excitation {
 pub struct Wander {
     /// Relative amplitude of the supply's plant cycle.
     pub supply_cycle_amp: f64,
-    /// Period of the plant cycle [s].
+    /// Period of the plant cycle (s).
     pub supply_cycle_s: f64,
     /// Relative standard deviation of the bridge supply voltage.
     pub supply_rel_sigma: f64,
-    /// Correlation time of the supply wander [s].
+    /// Correlation time of the supply wander (s).
     pub supply_tau_s: f64,
-    /// Standard deviation of the ambient temperature [K].
+    /// Standard deviation of the ambient temperature (K).
     pub ambient_sigma_k: f64,
-    /// Correlation time of the ambient wander [s].
+    /// Correlation time of the ambient wander (s).
     pub ambient_tau_s: f64,
 }
 
 /// White measurement noise before quantisation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Noise {
-    /// Bridge-current noise [A].
+    /// Bridge-current noise (A).
     pub ib_sigma_a: f64,
-    /// Phase-current noise [A].
+    /// Phase-current noise (A).
     pub phase_sigma_a: f64,
-    /// Speed noise [rpm].
+    /// Speed noise (rpm).
     pub rpm_sigma: f64,
 }
 
@@ -78,7 +78,7 @@ pub struct Profile {
     pub motor: MotorParams,
     /// Winding thermal model.
     pub thermal: ThermalParams,
-    /// Nominal bridge supply voltage [V] (the estimator's configured V_supply).
+    /// Nominal bridge supply voltage (V) (the estimator's configured V_supply).
     pub supply_v: f64,
     /// PWM excitation.
     pub excitation: Excitation,

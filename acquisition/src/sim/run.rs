@@ -105,7 +105,7 @@ pub struct SimSummary {
     pub disconnects: u64,
     /// Real time: bytes written more than 1 ms after their instant.
     pub late_bytes: u64,
-    /// Real time: the latest a byte was written after its instant [ns].
+    /// Real time: the latest a byte was written after its instant (ns).
     pub max_late_ns: u64,
 }
 

@@ -31,7 +31,7 @@ use super::profile::N_CLASSES;
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FaultStep {
-    /// Motor time it starts [s].
+    /// Motor time it starts (s).
     pub at_s: f64,
     /// Class 0–4 (paper Table 2).
     pub class: u32,
@@ -60,11 +60,11 @@ pub enum LinkFaultKind {
 pub struct LinkFault {
     /// Kind.
     pub kind: LinkFaultKind,
-    /// Interval start [s] (bit_errors, silence, disconnect).
+    /// Interval start (s) (bit_errors, silence, disconnect).
     pub from_s: Option<f64>,
-    /// Interval end [s].
+    /// Interval end (s).
     pub to_s: Option<f64>,
-    /// Instant [s] (drop, insert).
+    /// Instant (s) (drop, insert).
     pub at_s: Option<f64>,
     /// Bit-error rate (bit_errors).
     pub ber: Option<f64>,
@@ -92,7 +92,7 @@ pub struct Scenario {
     /// Name shown in logs (the file stem, or the built-in's name).
     #[serde(default)]
     pub name: String,
-    /// Motor time at which the board stops sending [s].
+    /// Motor time at which the board stops sending (s).
     pub duration_s: f64,
     /// Fault classes over time; the first must start at 0.
     #[serde(default, rename = "fault")]
