@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
-use fdi::system::{RunOptions, Screen, Source, run, stage_names};
+use fdi::system::{RunOptions, Screen, Source, run};
 
 /// BLDC motor fault diagnosis: the whole system with one command.
 #[derive(Debug, Parser)]
@@ -167,7 +167,6 @@ fn real_main() -> anyhow::Result<()> {
             let mut opts = options(common, src, format!("bench-{pid}"), true)?;
             opts.duration = Some(duration);
             let r = run(&opts)?;
-            let _ = stage_names();
             println!(
                 "Latency benchmark: {duration} s real time against board-sim, {} diagnoses",
                 r.records.len()

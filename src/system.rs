@@ -12,7 +12,7 @@ use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
 use shared::{Diagnosis, Frame, Inlet, LinkHealth, RawFrame, Topic, Truth, monotonic_ns, shutdown};
 
-use crate::latency::{E2E, Latency, STAGES, stage_ns};
+use crate::latency::{E2E, Latency, stage_ns};
 use crate::procs::{Proc, Stdout, binaries_dir, usage};
 use crate::report::{Record, SETTLE_S, format_segments, segments};
 
@@ -175,7 +175,7 @@ impl Observer {
                 }
                 (t.motor_time_s, t.class, t.sample_ns)
             });
-            if sim_unmatched(self.sim, &info) {
+            if self.sim && info.is_none() {
                 self.frames_unmatched += 1;
             }
             let seq = f.seq as usize;
@@ -235,10 +235,6 @@ impl Observer {
             && self.last_frame_seen
             && self.records.last().is_some_and(|r| self.frame_truth.len() as u64 == r.seq + 1)
     }
-}
-
-fn sim_unmatched(sim: bool, info: &Option<(f64, u32, u64)>) -> bool {
-    sim && info.is_none()
 }
 
 fn arg(s: &str) -> String {
@@ -555,9 +551,4 @@ pub fn write_timeline(path: &Path, records: &[Record]) -> std::io::Result<()> {
         )?;
     }
     w.flush()
-}
-
-/// The names of the stages, for the benchmark table.
-pub fn stage_names() -> &'static [&'static str] {
-    &STAGES
 }

@@ -100,13 +100,6 @@ pub struct PortOpenError {
     pub reason: String,
 }
 
-impl PortOpenError {
-    /// True if the device does not exist (yet): worth retrying with backoff.
-    pub fn is_missing(&self) -> bool {
-        !Path::new(&self.path).exists()
-    }
-}
-
 impl SerialTransport {
     /// Opens `path` at `baud` 8N1, exclusively.
     pub fn open(path: &str, baud: u32) -> Result<Self, PortOpenError> {
