@@ -52,6 +52,8 @@ fn fast_mode_sends_every_frame_the_truth_describes() {
     let link = dir.join("tty");
     let scenario = constant_scenario(&dir, 0, 60.0);
     let mut sim = board_sim(&link, &inst, &["--fast", "--scenario", &scenario, "--linger", "30"]);
+    // Attach before data flows (see shared::ipc::SUBSCRIBER_BUFFER).
+    truth.attach().unwrap();
     let mut frames = Vec::new();
     let mut truths = Vec::new();
     let dec = read_frames(&link, 3000, |f| {
