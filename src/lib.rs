@@ -14,8 +14,10 @@
 //! - [`plots`] draws the run as PNG (the paper's Fig. 8 and 9, and the latency).
 #![warn(missing_docs)]
 
+pub mod hlog;
 pub mod latency;
 pub mod plots;
 pub mod procs;
 pub mod report;
+pub mod stream;
 pub mod system;

@@ -33,17 +33,23 @@ enum Cmd {
         #[command(flatten)]
         common: Common,
     },
-    /// Run the three FDI processes against a real board on a serial device.
+    /// Run the three FDI processes against a real board on a serial device,
+    /// supervised (a process that exits is restarted), until Ctrl-C.
     Run {
         /// Serial device of the board.
         #[arg(long)]
         port: String,
-        /// Diagnosis log (CSV).
+        /// Diagnosis log (CSV); rotated files sit beside it. Default:
+        /// diagnosis.csv in the state directory.
         #[arg(long)]
-        log: PathBuf,
+        log: Option<PathBuf>,
         /// Stop after this many seconds (default: until Ctrl-C).
         #[arg(long)]
         duration: Option<f64>,
+        /// The board sends as fast as it is read (board-sim --fast):
+        /// back-pressure all along the pipeline, nothing dropped.
+        #[arg(long)]
+        lossless: bool,
         #[command(flatten)]
         common: Common,
     },
@@ -74,9 +80,14 @@ struct Common {
     /// Instance name (services fdi/INSTANCE/…). Default: motor0 for run, demo-PID otherwise.
     #[arg(long)]
     instance: Option<String>,
-    /// Directory for logs, records, histograms and the summary. Default: runs/INSTANCE-TIME.
+    /// demo and bench: the run's folder (its state directory too). Default: runs/INSTANCE-TIME.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// The instance's state directory (checkpoint, warm state, rotated
+    /// logs). Default for run: $STATE_DIRECTORY/INSTANCE, /var/lib/fdi/INSTANCE
+    /// as root, else ~/.local/state/fdi/INSTANCE; for demo and bench, --out.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
     /// Config file handed to every process.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -109,22 +120,40 @@ fn options(
 ) -> anyhow::Result<RunOptions> {
     let instance = c.instance.unwrap_or(default_instance);
     shared::ipc::validate_instance(&instance)?;
-    if let Some(cfg) = &c.config {
-        shared::ConfigFile::load(cfg)?;
-    }
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
+    let file = shared::config::load_optional(c.config.as_deref())?;
+    let storage = file.storage()?;
+    let period_ms = file.period_ms()?;
+    let state_dir = if matches!(source, Source::Port(_)) {
+        anyhow::ensure!(
+            c.out.is_none(),
+            "fdi run keeps its files in the instance's state directory; give --state-dir, not --out"
+        );
+        shared::state::resolve(&instance, c.state_dir.as_deref())?
+    } else {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let dir = c
+            .out
+            .or(c.state_dir)
+            .unwrap_or_else(|| PathBuf::from(format!("runs/{instance}-{secs}")));
+        std::fs::create_dir_all(&dir)?;
+        std::path::absolute(&dir)?
+    };
+    let config = c.config.map(|p| std::path::absolute(&p)).transpose()?;
     Ok(RunOptions {
         source,
-        out: c.out.unwrap_or_else(|| PathBuf::from(format!("runs/{instance}-{secs}"))),
         instance,
-        config: c.config,
+        state_dir,
+        config,
+        storage,
         screen: screen(&c.screen, default_off)?,
         duration: None,
         log: None,
-        period_ms: 20,
+        period_ms,
         plots: !c.no_plots,
+        lossless: false,
+        supervise: false,
     })
 }
 
@@ -135,8 +164,22 @@ fn main() {
     }
 }
 
+/// The launcher's own events (a paused log, a budget removal) on stderr:
+/// one line each, no colour unless stderr is a terminal; `RUST_LOG` filters
+/// (warn by default).
+fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .init();
+}
+
 fn real_main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    init_logging();
     shared::shutdown::install()?;
     let pid = std::process::id();
     match cli.cmd {
@@ -146,15 +189,17 @@ fn real_main() -> anyhow::Result<()> {
             let r = run(&opts)?;
             print!("{}", r.summary);
         }
-        Cmd::Run { port, log, duration, common } => {
+        Cmd::Run { port, log, duration, lossless, common } => {
             anyhow::ensure!(
                 std::path::Path::new(&port).exists(),
                 "serial port {port} does not exist; is the adapter plugged in and the path right?"
             );
             let mut opts =
                 options(common, Source::Port(port), shared::DEFAULT_INSTANCE.into(), false)?;
-            opts.log = Some(log);
+            opts.log = log.map(|l| std::path::absolute(&l)).transpose()?;
             opts.duration = duration;
+            opts.lossless = lossless;
+            opts.supervise = true;
             let r = run(&opts)?;
             print!("{}", r.summary);
         }
@@ -169,7 +214,7 @@ fn real_main() -> anyhow::Result<()> {
             let r = run(&opts)?;
             println!(
                 "Latency benchmark: {duration} s real time against board-sim, {} diagnoses",
-                r.records.len()
+                r.diagnoses
             );
             print!("{}", r.latency.table());
             let e2e = &r.latency.total[fdi::latency::E2E];
@@ -194,7 +239,7 @@ fn real_main() -> anyhow::Result<()> {
                     None => println!("{name:<12} {:>12} {:>14}", "-", "-"),
                 }
             }
-            println!("histograms: {}", opts.out.join("latency.hlog").display());
+            println!("histograms: {}", opts.state_dir.join("latency.hlog").display());
         }
     }
     Ok(())

@@ -1,8 +1,10 @@
-//! PNG plots at the end of a run (plotters, bitmap backend):
+//! PNG plots at the end of a run (plotters, bitmap backend), drawn from a
+//! [`PlotData`] gathered in bounded memory while the run went:
 //! - `estimates.png`: R̂ over motor time with the injected and the diagnosed
-//!   class (the paper's Fig. 9);
-//! - `classes.png`: R̂ against K̂_E per true class, and the model's densities
-//!   on R (Fig. 8);
+//!   class (the paper's Fig. 9), downsampled: the mean R̂ of each point of
+//!   the series, and the band of its min and max once points merge records;
+//! - `classes.png`: R̂ against K̂_E per true class (a sample of the settled
+//!   estimates of each), and the model's densities on R (Fig. 8);
 //! - `latency.png`: the latency percentile distribution per stage.
 //!
 //! Text needs a TrueType font; DejaVu Sans is looked for where Debian puts
@@ -14,6 +16,7 @@ use plotters::prelude::*;
 
 use crate::latency::{E2E, Latency, STAGES};
 use crate::report::Record;
+use crate::stream::{Bucket, PlotData};
 
 /// Table 4 of the paper on R: mean (Ω) and variance (Ω²) per class.
 const TABLE_4: [(f64, f64); 5] = [
@@ -54,8 +57,13 @@ fn setup_font() -> bool {
 
 type PlotResult = Result<(), Box<dyn std::error::Error>>;
 
-/// Draws the three plots into `dir`; returns the files written.
-pub fn draw_all(dir: &Path, records: &[Record], latency: &Latency) -> Result<Vec<PathBuf>, String> {
+/// Draws the three plots of `data` and `latency` into `dir`; returns the
+/// files written. The memory it takes is that of `data`, whatever the run's length.
+pub fn draw_all_stream(
+    dir: &Path,
+    data: &PlotData,
+    latency: &Latency,
+) -> Result<Vec<PathBuf>, String> {
     if !setup_font() {
         return Err(
             "no TrueType font found (install fonts-dejavu-core or set FDI_PLOT_FONT); no plots"
@@ -66,8 +74,8 @@ pub fn draw_all(dir: &Path, records: &[Record], latency: &Latency) -> Result<Vec
     for name in ["estimates.png", "classes.png", "latency.png"] {
         let path = dir.join(name);
         match name {
-            "estimates.png" => estimates(&path, records),
-            "classes.png" => classes(&path, records),
+            "estimates.png" => estimates(&path, data),
+            "classes.png" => classes(&path, data),
             _ => percentiles(&path, latency),
         }
         .map_err(|e| format!("{name}: {e}"))?;
@@ -76,19 +84,21 @@ pub fn draw_all(dir: &Path, records: &[Record], latency: &Latency) -> Result<Vec
     Ok(out)
 }
 
+/// [`draw_all_stream`] of the [`PlotData`] of `records`.
+pub fn draw_all(dir: &Path, records: &[Record], latency: &Latency) -> Result<Vec<PathBuf>, String> {
+    draw_all_stream(dir, &PlotData::from_records(records), latency)
+}
+
 fn class_y(c: i32) -> f64 {
     if c < 0 { -0.5 } else { f64::from(c) }
 }
 
-fn estimates(path: &Path, records: &[Record]) -> PlotResult {
+fn estimates(path: &Path, data: &PlotData) -> PlotResult {
     let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
     root.fill(&WHITE)?;
     let (top, bottom) = root.split_vertically(520);
-    let t_max = records.iter().map(|r| r.motor_time_s).fold(1.0, f64::max);
-    let (lo, hi) = records
-        .iter()
-        .filter(|r| r.motor_time_s > 5.0 && r.r_ohm.is_finite())
-        .fold((2.0f64, 3.3f64), |(a, b), r| (a.min(r.r_ohm), b.max(r.r_ohm)));
+    let t_max = data.t_max();
+    let (lo, hi) = data.r_range().map_or((2.0, 3.3), |(a, b)| (a.min(2.0), b.max(3.3)));
     let mut c = ChartBuilder::on(&top)
         .caption("Estimated resistance R̂ (RLS, λ = 0.9999)", ("sans-serif", 24))
         .margin(12)
@@ -96,21 +106,30 @@ fn estimates(path: &Path, records: &[Record]) -> PlotResult {
         .y_label_area_size(70)
         .build_cartesian_2d(0.0..t_max, (lo - 0.05)..(hi + 0.05))?;
     c.configure_mesh().x_desc("motor time [s]").y_desc("R̂ [Ω]").draw()?;
+    // The spread of R̂ within each point of the series, as a light band.
+    let with_r: Vec<_> = data.series().filter(|b| b.r_count > 0).collect();
+    if data.bucket_width() > 1 && !with_r.is_empty() {
+        let band: Vec<(f64, f64)> = with_r
+            .iter()
+            .map(|b| (b.t_mid_s(), b.r_max))
+            .chain(with_r.iter().rev().map(|b| (b.t_mid_s(), b.r_min)))
+            .collect();
+        c.draw_series(std::iter::once(Polygon::new(band, BLACK.mix(0.15).filled())))?
+            .label("R̂ min – max")
+            .legend(|(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 20, y + 5)], BLACK.mix(0.15).filled())
+            });
+    }
     for (k, (m, _)) in TABLE_4.iter().enumerate() {
         c.draw_series(LineSeries::new([(0.0, *m), (t_max, *m)], CLASS_COLORS[k].mix(0.4)))?
             .label(format!("Table 4 mean, class {k}"))
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], CLASS_COLORS[k]));
     }
-    let step = (records.len() / 4000).max(1);
     c.draw_series(LineSeries::new(
-        records
-            .iter()
-            .step_by(step)
-            .filter(|r| r.motor_time_s > 1.0)
-            .map(|r| (r.motor_time_s, r.r_ohm)),
+        with_r.iter().filter_map(|b| b.r_mean().map(|r| (b.t_mid_s(), r))),
         BLACK.stroke_width(2),
     ))?
-    .label("R̂")
+    .label(if data.bucket_width() > 1 { "R̂ (mean)" } else { "R̂" })
     .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLACK));
     c.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
 
@@ -121,14 +140,18 @@ fn estimates(path: &Path, records: &[Record]) -> PlotResult {
         .y_label_area_size(70)
         .build_cartesian_2d(0.0..t_max, -1.0..4.5)?;
     c.configure_mesh().x_desc("motor time [s]").y_desc("class (−0.5: none/unknown)").draw()?;
+    // Each point of the series spans its time with the class of its last record.
+    let steps = |class: fn(&Bucket) -> i32| {
+        data.series().flat_map(move |b| {
+            let y = class_y(class(b));
+            [(b.t_first_s, y), (b.t_last_s, y)]
+        })
+    };
     c.draw_series(LineSeries::new(
-        records.iter().step_by(step).map(|r| (r.motor_time_s, class_y(r.true_class))),
+        steps(|b| b.true_class),
         RGBColor(150, 150, 150).stroke_width(6),
     ))?;
-    c.draw_series(LineSeries::new(
-        records.iter().step_by(step).map(|r| (r.motor_time_s, class_y(r.reported))),
-        RED.stroke_width(2),
-    ))?;
+    c.draw_series(LineSeries::new(steps(|b| b.reported), RED.stroke_width(2)))?;
     root.present()?;
     Ok(())
 }
@@ -137,30 +160,17 @@ fn gaussian(x: f64, m: f64, v: f64) -> f64 {
     (-(x - m).powi(2) / (2.0 * v)).exp() / (2.0 * std::f64::consts::PI * v).sqrt()
 }
 
-fn classes(path: &Path, records: &[Record]) -> PlotResult {
+fn classes(path: &Path, data: &PlotData) -> PlotResult {
     let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
     root.fill(&WHITE)?;
     let (left, right) = root.split_horizontally(600);
-    // Estimates after the start-up, and settled: 250 s after a class change.
-    let mut settled = Vec::new();
-    let mut since = 0.0;
-    let mut last = i32::MIN;
-    for r in records {
-        if r.true_class != last {
-            last = r.true_class;
-            since = r.motor_time_s;
-        }
-        let need = if since == 0.0 { 60.0 } else { 250.0 };
-        if r.true_class >= 0 && r.motor_time_s - since >= need {
-            settled.push(r);
-        }
-    }
-    let (rlo, rhi) =
-        settled.iter().fold((2.0f64, 3.3f64), |(a, b), r| (a.min(r.r_ohm), b.max(r.r_ohm)));
-    let (klo, khi) = settled
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, b), r| (a.min(r.ke_v_per_rpm), b.max(r.ke_v_per_rpm)));
-    let (klo, khi) = if klo < khi { (klo, khi) } else { (0.028, 0.031) };
+    // Estimates after the start-up, and settled: 250 s after a class change
+    // (a sample of them per class; the ranges are of all of them).
+    let (rlo, rhi) = data.settled_r_range().map_or((2.0, 3.3), |(a, b)| (a.min(2.0), b.max(3.3)));
+    let (klo, khi) = match data.settled_ke_range() {
+        Some((a, b)) if a < b => (a, b),
+        _ => (0.028, 0.031),
+    };
     let mut c = ChartBuilder::on(&left)
         .caption("Settled estimates per true class", ("sans-serif", 22))
         .margin(12)
@@ -168,12 +178,11 @@ fn classes(path: &Path, records: &[Record]) -> PlotResult {
         .y_label_area_size(80)
         .build_cartesian_2d(rlo - 0.02..rhi + 0.02, klo - 1e-4..khi + 1e-4)?;
     c.configure_mesh().x_desc("R̂ [Ω]").y_desc("K̂_E [V/rpm]").draw()?;
-    let step = (settled.len() / 5000).max(1);
-    c.draw_series(settled.iter().step_by(step).map(|r| {
+    c.draw_series(data.all_settled().map(|s| {
         Circle::new(
-            (r.r_ohm, r.ke_v_per_rpm),
+            (s.r_ohm, s.ke_v_per_rpm),
             2,
-            CLASS_COLORS[(r.true_class as usize).min(5)].filled(),
+            CLASS_COLORS[(s.true_class as usize).min(5)].filled(),
         )
     }))?;
     let mut c = ChartBuilder::on(&right)
@@ -237,4 +246,80 @@ fn percentiles(path: &Path, latency: &Latency) -> PlotResult {
         .draw()?;
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(k: u64) -> Record {
+        let t = k as f64 * 0.02;
+        let truth = [0, 1, 2, 3, 4][((t / 400.0) as usize) % 5];
+        let wobble = (k as f64 * 0.37).sin();
+        Record {
+            seq: k,
+            motor_time_s: t,
+            true_class: truth,
+            reported: if t % 400.0 < 30.0 { shared::CLASS_NONE } else { truth },
+            instant: truth,
+            r_ohm: TABLE_4[truth as usize].0 + 0.02 * wobble,
+            ke_v_per_rpm: 0.0295 + 2e-4 * wobble,
+            e2e_ns: 6_000_000,
+        }
+    }
+
+    fn check_pngs(files: &[PathBuf]) {
+        assert_eq!(files.len(), 3);
+        for f in files {
+            let bytes = std::fs::read(f).expect("plot written");
+            assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{} is not a PNG", f.display());
+        }
+    }
+
+    #[test]
+    fn draws_the_three_plots_from_a_stream_and_from_records() {
+        if font_file().is_none() {
+            eprintln!(
+                "no TrueType font (fonts-dejavu-core, or FDI_PLOT_FONT): drawing not checked"
+            );
+            assert!(
+                draw_all_stream(&std::env::temp_dir(), &PlotData::new(), &Latency::new(1)).is_err()
+            );
+            return;
+        }
+        let dir = std::env::temp_dir().join(format!("fdi-plots-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut latency = Latency::new(20_000_000);
+        let mut data = PlotData::new();
+        let mut records = Vec::new();
+        for k in 0..120_000 {
+            let r = rec(k);
+            data.push(&r);
+            if k < 10_000 {
+                records.push(r);
+            }
+            latency.record(&[
+                5_729_166,
+                70_000,
+                50_000,
+                40_000,
+                50_000,
+                30_000,
+                6_000_000 + k,
+                20_000,
+            ]);
+        }
+        assert!(data.bucket_width() > 1);
+        let files = draw_all_stream(&dir, &data, &latency).expect("drawn");
+        check_pngs(&files);
+        // The old entry point, from the records (bucket width 1: no band).
+        let old = dir.join("records");
+        std::fs::create_dir_all(&old).unwrap();
+        check_pngs(&draw_all(&old, &records, &latency).expect("drawn"));
+        // An empty run is drawn too.
+        let empty = dir.join("empty");
+        std::fs::create_dir_all(&empty).unwrap();
+        check_pngs(&draw_all_stream(&empty, &PlotData::new(), &Latency::new(1)).expect("drawn"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

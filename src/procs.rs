@@ -1,21 +1,21 @@
 //! The FDI processes as children of the launcher: found beside the
-//! launcher's own executable (built by cargo if missing), started with their
-//! stderr in the run directory, and stopped in order.
+//! launcher's own executable (built by cargo if missing), started with
+//! their stderr copied line by line into a rotating `<name>.log` in the
+//! state directory, restarted when supervised, and stopped in order.
 
-use std::fs::File;
+use std::io::{BufRead, Write};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
-/// The binaries of the system.
-pub const BINARIES: [&str; 4] = ["board-sim", "acquisition", "estimator", "classifier"];
+use shared::{RotatingLog, StorageConfig};
 
 /// Where the process binaries are: beside the launcher. Under `cargo run`
 /// they are (re)built first with the launcher's profile, so a fresh clone
 /// needs nothing but `cargo run --release -- demo` and a stale binary is
-/// never run.
-pub fn binaries_dir() -> anyhow::Result<PathBuf> {
+/// never run. Only the binaries in `needed` must exist.
+pub fn binaries_dir(needed: &[&str]) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe()?;
     let dir = exe.parent().map(Path::to_owned).unwrap_or_default();
     if let Ok(cargo) = std::env::var("CARGO") {
@@ -37,14 +37,36 @@ pub fn binaries_dir() -> anyhow::Result<PathBuf> {
         let st = cmd.status()?;
         anyhow::ensure!(st.success(), "building the process binaries failed");
     }
-    let missing: Vec<&str> = BINARIES.iter().copied().filter(|b| !dir.join(b).exists()).collect();
+    let missing: Vec<&str> = needed.iter().copied().filter(|b| !dir.join(b).exists()).collect();
     anyhow::ensure!(
         missing.is_empty(),
-        "{} not found beside {}; install all five binaries in one directory",
+        "{} not found beside {}; install the binaries in one directory",
         missing.join(", "),
         exe.display()
     );
     Ok(dir)
+}
+
+/// How a child's stdout is connected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stdout {
+    /// The launcher's terminal (the classifier's dashboard).
+    Inherit,
+    /// Piped to the launcher (board-sim's ready line).
+    Piped,
+    /// Nowhere.
+    Null,
+}
+
+/// Where a child's stderr goes: a rotating log in the state directory.
+#[derive(Debug, Clone)]
+pub struct LogSpec {
+    /// The log file (`<state dir>/<name>.log`).
+    pub path: PathBuf,
+    /// `[storage]`.
+    pub storage: StorageConfig,
+    /// The state directory (the budget).
+    pub state_dir: PathBuf,
 }
 
 /// A child process of the launcher. Killed if still running when dropped,
@@ -53,53 +75,104 @@ pub fn binaries_dir() -> anyhow::Result<PathBuf> {
 pub struct Proc {
     /// Its name.
     pub name: &'static str,
+    bin: PathBuf,
+    args: Vec<String>,
+    out: Stdout,
+    log: LogSpec,
     child: Child,
     status: Option<ExitStatus>,
+    /// Times it was restarted.
+    pub restarts: u32,
 }
 
-/// How a child's standard streams are connected.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Stdout {
-    /// The launcher's terminal (the classifier's dashboard).
-    Inherit,
-    /// Piped to the launcher (board-sim's ready line).
-    Piped,
-    /// Into the log file too.
-    Log,
+fn copy_stderr(name: &'static str, err: ChildStderr, spec: &LogSpec) -> anyhow::Result<()> {
+    let header = format!("# {name} log (stderr, one line per event)");
+    let mut log =
+        RotatingLog::open("process log", &spec.path, &header, spec.storage, &spec.state_dir)?;
+    std::thread::Builder::new().name(format!("log-{name}")).spawn(move || {
+        let mut reader = std::io::BufReader::new(err);
+        let mut line = Vec::with_capacity(256);
+        loop {
+            line.clear();
+            match reader.read_until(b'\n', &mut line) {
+                Ok(0) | Err(_) => break,
+                Ok(_) => {
+                    if line.last() != Some(&b'\n') {
+                        line.push(b'\n');
+                    }
+                    if !log.write_rows(&line, 1) {
+                        // The disk does not take it: the launcher's stderr
+                        // (the journal) does, so nothing said is lost.
+                        let mut err = std::io::stderr().lock();
+                        let _ = write!(err, "{name}: ");
+                        let _ = err.write_all(&line);
+                    }
+                }
+            }
+        }
+        let _ = log.sync();
+    })?;
+    Ok(())
+}
+
+fn spawn(
+    name: &'static str,
+    bin: &Path,
+    args: &[String],
+    out: Stdout,
+    log: &LogSpec,
+) -> anyhow::Result<Child> {
+    let mut cmd = Command::new(bin);
+    cmd.args(args).stdin(Stdio::null()).stderr(Stdio::piped());
+    match out {
+        Stdout::Inherit => {
+            cmd.stdin(Stdio::inherit()).stdout(Stdio::inherit());
+        }
+        Stdout::Piped => {
+            cmd.stdout(Stdio::piped());
+        }
+        Stdout::Null => {
+            cmd.stdout(Stdio::null());
+        }
+    }
+    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", bin.display()))?;
+    if let Some(err) = child.stderr.take() {
+        copy_stderr(name, err, log)?;
+    }
+    Ok(child)
 }
 
 impl Proc {
-    /// Starts `bin` with `args`; stderr goes to `log` (and stdout as `out` says).
+    /// Starts `bin` with `args`; stderr goes to the log `log`, stdout as `out` says.
     pub fn start(
         name: &'static str,
         bin: &Path,
-        args: &[String],
-        log: &Path,
+        args: Vec<String>,
         out: Stdout,
+        log: LogSpec,
     ) -> anyhow::Result<Self> {
-        let err = File::create(log)?;
-        let mut cmd = Command::new(bin);
-        cmd.args(args).stdin(Stdio::null()).stderr(err.try_clone()?);
-        match out {
-            Stdout::Inherit => {
-                cmd.stdin(Stdio::inherit()).stdout(Stdio::inherit());
-            }
-            Stdout::Piped => {
-                cmd.stdout(Stdio::piped());
-            }
-            Stdout::Log => {
-                cmd.stdout(err);
-            }
-        }
-        // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                Ok(())
-            });
-        }
-        let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", bin.display()))?;
-        Ok(Self { name, child, status: None })
+        let child = spawn(name, bin, &args, out, &log)?;
+        Ok(Self { name, bin: bin.to_owned(), args, out, log, child, status: None, restarts: 0 })
+    }
+
+    /// Starts it again with the same arguments (after it exited).
+    pub fn restart(&mut self) -> anyhow::Result<()> {
+        self.child = spawn(self.name, &self.bin, &self.args, self.out, &self.log)?;
+        self.status = None;
+        self.restarts += 1;
+        Ok(())
+    }
+
+    /// Its log file.
+    pub fn log_path(&self) -> &Path {
+        &self.log.path
     }
 
     /// The process id.
@@ -109,7 +182,6 @@ impl Proc {
 
     /// Reads the child's stdout until a line starting with `prefix`.
     pub fn wait_line(&mut self, prefix: &str) -> anyhow::Result<String> {
-        use std::io::BufRead;
         let out = self
             .child
             .stdout
@@ -120,7 +192,11 @@ impl Proc {
         loop {
             line.clear();
             if reader.read_line(&mut line)? == 0 {
-                anyhow::bail!("{} exited before it was ready (see its log)", self.name);
+                anyhow::bail!(
+                    "{} exited before it was ready (see {})",
+                    self.name,
+                    self.log.path.display()
+                );
             }
             if line.starts_with(prefix) {
                 // Keep reading (and discarding) its stdout so it never blocks on a full pipe.
@@ -180,8 +256,8 @@ impl Drop for Proc {
     }
 }
 
-/// CPU time (user + system) and peak resident memory of a running process,
-/// from /proc.
+/// CPU time (user + system), resident and peak resident memory of a
+/// running process, from /proc.
 pub fn usage(pid: u32) -> Option<(Duration, u64)> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // Fields after the command name (which is in parentheses and may hold spaces).
@@ -190,13 +266,12 @@ pub fn usage(pid: u32) -> Option<(Duration, u64)> {
     let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
     // SAFETY: sysconf has no preconditions.
     let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let hwm_kb: u64 = status
-        .lines()
-        .find(|l| l.starts_with("VmHWM:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()?;
+    let hwm_kb = status_kb(pid, "VmHWM:")?;
     Some((Duration::from_millis(ticks * 1000 / hz), hwm_kb * 1024))
+}
+
+/// A `kB` field of `/proc/<pid>/status` (e.g. `VmRSS:`).
+pub fn status_kb(pid: u32, field: &str) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status.lines().find(|l| l.starts_with(field))?.split_whitespace().nth(1)?.parse().ok()
 }

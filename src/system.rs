@@ -1,20 +1,31 @@
 //! The whole system on one instance: board-sim (or a real board),
 //! acquisition, estimator and classifier as separate processes, with the
-//! launcher watching the diagnosis, the frames and (in simulation) the truth.
+//! launcher watching the diagnoses, the link and (in simulation) the frames
+//! and the truth.
+//!
+//! The launcher holds constant memory however long it runs: the timeline
+//! against the injected faults ([`SegmentTracker`]), the plots
+//! ([`PlotData`]) and the latency histograms are computed as the data
+//! streams; the join of frames with their truth keeps a fixed ring.
+//! `timeline.csv` (simulation only) is streamed to disk. `fdi run`
+//! supervises its processes: one that exits is started again with backoff.
 
 use std::collections::VecDeque;
 use std::fmt::Write as _;
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
-use hdrhistogram::serialization::V2DeflateSerializer;
-use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
-use shared::{Diagnosis, Frame, Inlet, LinkHealth, RawFrame, Topic, Truth, monotonic_ns, shutdown};
+use shared::{
+    Diagnosis, DiagnosisState, Frame, Inlet, InstanceLock, LinkHealth, RawFrame, StorageConfig,
+    Topic, Truth, monotonic_ns, shutdown,
+};
 
+use crate::hlog::Hlog;
 use crate::latency::{E2E, Latency, stage_ns};
-use crate::procs::{Proc, Stdout, binaries_dir, usage};
-use crate::report::{Record, SETTLE_S, format_segments, segments};
+use crate::procs::{LogSpec, Proc, Stdout, binaries_dir, usage};
+use crate::report::{Record, SETTLE_S, Segment, SegmentTracker, format_segments};
+use crate::stream::PlotData;
 
 /// Where the frames come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,27 +63,37 @@ pub struct RunOptions {
     pub source: Source,
     /// Instance name.
     pub instance: String,
-    /// Directory for logs, records, histograms and the summary.
-    pub out: PathBuf,
+    /// The instance's state directory: checkpoint, warm state, rotated
+    /// logs, `.hlog`, process logs. For a demo, its `runs/` folder.
+    pub state_dir: PathBuf,
     /// Config file handed to every process.
     pub config: Option<PathBuf>,
+    /// `[storage]` of the config file.
+    pub storage: StorageConfig,
     /// Screen.
     pub screen: Screen,
     /// Stop after this many seconds (wall time); by default at the scenario's end or Ctrl-C.
     pub duration: Option<f64>,
-    /// Diagnosis log file; by default `<out>/diagnosis.csv`.
+    /// Diagnosis log file; by default `<state dir>/diagnosis.csv`.
     pub log: Option<PathBuf>,
     /// Frame period (ms) (the latency budget).
     pub period_ms: u8,
-    /// Draw the PNG plots at the end.
+    /// Draw the PNG plots and write `timeline.csv` (simulation).
     pub plots: bool,
+    /// Back-pressure all along the pipeline: a board that sends as fast as
+    /// it is read (board-sim `--fast`). Implied by a fast simulation.
+    pub lossless: bool,
+    /// Restart a process that exits (`fdi run`); otherwise stop everything.
+    pub supervise: bool,
 }
 
 /// What a run measured.
 #[derive(Debug)]
 pub struct RunResult {
-    /// The diagnoses joined with the truth.
-    pub records: Vec<Record>,
+    /// Diagnoses received (heartbeats not counted).
+    pub diagnoses: u64,
+    /// The timeline against the truth (simulation).
+    pub segments: Vec<Segment>,
     /// Latency histograms.
     pub latency: Latency,
     /// Last link-health report.
@@ -83,24 +104,32 @@ pub struct RunResult {
     pub summary: String,
 }
 
-/// The launcher's own subscriptions.
+/// Frames whose truth is kept for their diagnosis: a diagnosis follows its
+/// frame by at most two subscriber buffers.
+const RING: usize = 4 * shared::ipc::SUBSCRIBER_BUFFER;
+
+/// The launcher's own subscriptions and what it makes of them.
 struct Observer {
-    truth: Inlet<Truth>,
-    frames: Inlet<Frame>,
+    /// Frames and truth: simulation only.
+    sim: Option<(Inlet<Truth>, Inlet<Frame>)>,
     diagnosis: Inlet<Diagnosis>,
     link: Inlet<LinkHealth>,
     pending: VecDeque<Truth>,
-    /// Per frame seq: (motor time, true class, true sample instant).
-    frame_truth: Vec<Option<(f64, u32, u64)>>,
-    records: Vec<Record>,
+    /// Per frame seq % RING: (seq, motor time, true class, true sample instant).
+    ring: Vec<Option<(u64, f64, u32, u64)>>,
+    max_frame_seq: Option<u64>,
+    segments: SegmentTracker,
+    plot: PlotData,
+    timeline: Option<std::io::BufWriter<std::fs::File>>,
+    diagnoses: u64,
+    last_seq: Option<u64>,
+    last_state: Option<DiagnosisState>,
     latency: Latency,
     last_link: Option<LinkHealth>,
-    total_frames: Option<u64>,
     last_truth: Option<u64>,
     /// The scenario's last frame has come through acquisition.
     last_frame_seen: bool,
     first_sample_ns: Option<u64>,
-    sim: bool,
     truths_seen: u64,
     frames_seen: u64,
     frames_unmatched: u64,
@@ -112,22 +141,45 @@ impl Observer {
         instance: &str,
         budget_ns: u64,
         sim: bool,
+        timeline: Option<PathBuf>,
     ) -> anyhow::Result<Self> {
+        let sim = if sim {
+            Some((
+                Inlet::open(node, instance, Topic::Truth)?,
+                Inlet::open(node, instance, Topic::Frames)?,
+            ))
+        } else {
+            None
+        };
+        let timeline = match timeline {
+            Some(p) => {
+                let mut w = std::io::BufWriter::new(std::fs::File::create(&p)?);
+                writeln!(
+                    w,
+                    "seq,motor_time_s,true_class,reported_class,instant_class,r_ohm,ke_v_per_rpm,e2e_us"
+                )?;
+                Some(w)
+            }
+            None => None,
+        };
         Ok(Self {
-            truth: Inlet::open(node, instance, Topic::Truth)?,
-            frames: Inlet::open(node, instance, Topic::Frames)?,
+            sim,
             diagnosis: Inlet::open(node, instance, Topic::Diagnosis)?,
             link: Inlet::open(node, instance, Topic::Link)?,
-            pending: VecDeque::new(),
-            frame_truth: Vec::new(),
-            records: Vec::new(),
+            pending: VecDeque::with_capacity(RING),
+            ring: vec![None; RING],
+            max_frame_seq: None,
+            segments: SegmentTracker::new(SETTLE_S, 60.0),
+            plot: PlotData::new(),
+            timeline,
+            diagnoses: 0,
+            last_seq: None,
+            last_state: None,
             latency: Latency::new(budget_ns),
             last_link: None,
-            total_frames: None,
             last_truth: None,
             last_frame_seen: false,
             first_sample_ns: None,
-            sim,
             truths_seen: 0,
             frames_seen: 0,
             frames_unmatched: 0,
@@ -135,18 +187,24 @@ impl Observer {
     }
 
     fn attach(&self) -> anyhow::Result<()> {
-        self.truth.attach()?;
-        self.frames.attach()?;
+        if let Some((truth, frames)) = &self.sim {
+            truth.attach()?;
+            frames.attach()?;
+        }
         self.diagnosis.attach()?;
         self.link.attach()?;
         Ok(())
     }
 
     fn take_truth(&mut self) -> anyhow::Result<()> {
-        while let Some(t) = self.truth.receive()? {
+        let Some((truth, _)) = &self.sim else { return Ok(()) };
+        while let Some(t) = truth.receive()? {
             let t = *t;
-            self.total_frames = Some(t.total_frames);
             self.last_truth = Some(t.seq);
+            if self.pending.len() == RING {
+                // Truths nobody matched (frames lost on the line).
+                self.pending.pop_front();
+            }
             self.pending.push_back(t);
             self.truths_seen += 1;
         }
@@ -157,7 +215,9 @@ impl Observer {
     /// truth with the same bytes (frames lost on the line leave truths that
     /// nobody matches).
     fn take_frames(&mut self) -> anyhow::Result<()> {
-        while let Some(f) = self.frames.receive()? {
+        loop {
+            let Some((_, frames)) = &self.sim else { return Ok(()) };
+            let Some(f) = frames.receive()? else { return Ok(()) };
             let f = *f;
             self.frames_seen += 1;
             let bytes = RawFrame::from(f.raw).encode();
@@ -173,18 +233,18 @@ impl Observer {
                 if t.seq + 1 == t.total_frames {
                     self.last_frame_seen = true;
                 }
-                (t.motor_time_s, t.class, t.sample_ns)
+                (f.seq, t.motor_time_s, t.class, t.sample_ns)
             });
-            if self.sim && info.is_none() {
+            if info.is_none() {
                 self.frames_unmatched += 1;
             }
-            let seq = f.seq as usize;
-            if self.frame_truth.len() <= seq {
-                self.frame_truth.resize(seq + 1, None);
-            }
-            self.frame_truth[seq] = info;
+            self.ring[f.seq as usize % RING] = info;
+            self.max_frame_seq = Some(self.max_frame_seq.map_or(f.seq, |m| m.max(f.seq)));
         }
-        Ok(())
+    }
+
+    fn truth_of(&self, seq: u64) -> Option<(f64, u32, u64)> {
+        self.ring[seq as usize % RING].filter(|e| e.0 == seq).map(|e| (e.1, e.2, e.3))
     }
 
     /// Waits up to `wait` for a diagnosis, then takes everything waiting:
@@ -198,20 +258,24 @@ impl Observer {
         while let Some(d) = self.diagnosis.receive()? {
             let now = monotonic_ns();
             let d = *d;
+            self.last_state = Some(d.state());
+            if d.is_heartbeat() {
+                continue;
+            }
             n += 1;
-            if self.frame_truth.len() <= d.seq as usize {
+            if self.sim.is_some() && self.max_frame_seq.is_none_or(|m| m < d.seq) {
                 // Its frame came after the frames were taken.
                 self.take_truth()?;
                 self.take_frames()?;
             }
-            let truth = self.frame_truth.get(d.seq as usize).copied().flatten();
+            let truth = self.truth_of(d.seq);
             let sample_ns = truth.map_or(d.stamps.sample_ns, |t| t.2);
             let first = *self.first_sample_ns.get_or_insert(d.stamps.sample_ns);
             let stages = stage_ns(&d.stamps, sample_ns, now);
             if d.stamps.frame_received_ns != 0 {
                 self.latency.record(&stages);
             }
-            self.records.push(Record {
+            let r = Record {
                 seq: d.seq,
                 motor_time_s: truth
                     .map_or(d.stamps.sample_ns.saturating_sub(first) as f64 / 1e9, |t| t.0),
@@ -221,7 +285,27 @@ impl Observer {
                 r_ohm: d.r_ohm,
                 ke_v_per_rpm: d.ke_v_per_rpm,
                 e2e_ns: stages[E2E],
-            });
+            };
+            self.diagnoses += 1;
+            self.last_seq = Some(d.seq);
+            if self.sim.is_some() {
+                self.segments.push(&r);
+                self.plot.push(&r);
+            }
+            if let Some(w) = &mut self.timeline {
+                writeln!(
+                    w,
+                    "{},{:.3},{},{},{},{},{},{:.1}",
+                    r.seq,
+                    r.motor_time_s,
+                    r.true_class,
+                    r.reported,
+                    r.instant,
+                    r.r_ohm,
+                    r.ke_v_per_rpm,
+                    r.e2e_ns as f64 / 1e3
+                )?;
+            }
         }
         while let Some(l) = self.link.receive()? {
             self.last_link = Some(*l);
@@ -231,9 +315,10 @@ impl Observer {
 
     /// In simulation: the board has sent its last frame and its diagnosis is in.
     fn scenario_done(&self) -> bool {
-        self.sim
+        self.sim.is_some()
             && self.last_frame_seen
-            && self.records.last().is_some_and(|r| self.frame_truth.len() as u64 == r.seq + 1)
+            && self.last_seq.is_some()
+            && self.last_seq == self.max_frame_seq
     }
 }
 
@@ -241,18 +326,57 @@ fn arg(s: &str) -> String {
     s.to_owned()
 }
 
-/// Runs the system until the scenario's end, `duration`, Ctrl-C, or a
-/// process failing; stops every process cleanly; writes and prints the summary.
+/// Fails if a process of `instance` runs already (the launcher's own lock
+/// is taken by the caller): one line naming the instance and the process.
+fn check_not_running(instance: &str, kinds: &[&str]) -> anyhow::Result<()> {
+    for kind in kinds {
+        if let Some(holder) = InstanceLock::holder(instance, kind) {
+            anyhow::bail!(
+                "instance {instance} is already running: {holder} holds {}; stop it first or choose another --instance",
+                shared::lock::lock_path(instance, kind).display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// A supervised child's restart schedule: 1 s, doubling to 30 s, back to
+/// 1 s once it has run for a minute.
+#[derive(Debug, Clone, Copy, Default)]
+struct Backoff {
+    due_ns: Option<u64>,
+    delay_ns: u64,
+    started_ns: u64,
+}
+
+const BACKOFF_MIN_NS: u64 = 1_000_000_000;
+const BACKOFF_MAX_NS: u64 = 30_000_000_000;
+const BACKOFF_RESET_NS: u64 = 60_000_000_000;
+
+/// Runs the system until the scenario's end, `duration`, Ctrl-C, or (not
+/// supervised) a process failing; stops every process cleanly; writes and
+/// prints the summary.
 pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
-    std::fs::create_dir_all(&opts.out)?;
-    let bins = binaries_dir()?;
-    let node = shared::ipc::node("fdi-launcher")?;
     let sim = matches!(opts.source, Source::Sim { .. });
+    // One launcher per instance, and none while its processes run elsewhere
+    // (by hand or under systemd): checked before anything starts.
+    let _lock = InstanceLock::acquire(&opts.instance, "fdi")?;
+    let mut kinds = vec!["acquisition", "estimator", "classifier"];
+    if sim {
+        kinds.push("board-sim");
+    }
+    check_not_running(&opts.instance, &kinds)?;
+    std::fs::create_dir_all(&opts.state_dir)?;
+    let dir = &opts.state_dir;
+    let bins = binaries_dir(&kinds)?;
+    let node = shared::ipc::node("fdi-launcher")?;
     let budget_ns = u64::from(opts.period_ms) * 1_000_000;
-    let mut obs = Observer::open(&node, &opts.instance, budget_ns, sim)?;
-    let lossless = matches!(opts.source, Source::Sim { fast: true, .. });
+    let timeline = (sim && opts.plots).then(|| dir.join("timeline.csv"));
+    let mut obs = Observer::open(&node, &opts.instance, budget_ns, sim, timeline)?;
+    let lossless = opts.lossless || matches!(opts.source, Source::Sim { fast: true, .. });
     let common = |v: &mut Vec<String>| {
         v.extend([arg("--instance"), opts.instance.clone()]);
+        v.extend([arg("--state-dir"), dir.display().to_string()]);
         if let Some(c) = &opts.config {
             v.extend([arg("--config"), c.display().to_string()]);
         }
@@ -260,13 +384,17 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
             v.push(arg("--lossless"));
         }
     };
-    let log = |name: &str| opts.out.join(format!("{name}.log"));
+    let log = |name: &str| LogSpec {
+        path: dir.join(format!("{name}.log")),
+        storage: opts.storage,
+        state_dir: dir.clone(),
+    };
     let mut procs: Vec<Proc> = Vec::new();
 
     // board-sim first: acquisition opens its line at start.
     let port = match &opts.source {
         Source::Sim { scenario, seed, profile, fast } => {
-            let link = opts.out.join("tty");
+            let link = dir.join("tty");
             let mut a = vec![
                 arg("--link"),
                 link.display().to_string(),
@@ -287,85 +415,70 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
             let mut p = Proc::start(
                 "board-sim",
                 &bins.join("board-sim"),
-                &a,
-                &log("board-sim"),
+                a,
                 Stdout::Piped,
+                log("board-sim"),
             )?;
             p.wait_line("ready")?;
             procs.push(p);
+            // A simulated scenario starts from a fresh motor: a checkpoint or
+            // warm state left in the same folder would be another motor's.
+            for f in ["estimator.ckpt", "classifier.state"] {
+                let _ = std::fs::remove_file(dir.join(f));
+            }
             link.display().to_string()
         }
         Source::Port(p) => p.clone(),
     };
     obs.attach()?;
 
-    let diag_log = opts.log.clone().unwrap_or_else(|| opts.out.join("diagnosis.csv"));
-    let mut a = vec![arg("--log"), diag_log.display().to_string(), arg("--screen")];
+    let mut a = vec![arg("--screen")];
     a.push(arg(match opts.screen {
         Screen::Tui => "tui",
         Screen::Plain => "plain",
         Screen::Off => "off",
     }));
-    common(&mut a);
-    let out = if opts.screen == Screen::Off { Stdout::Log } else { Stdout::Inherit };
-    procs.push(Proc::start("classifier", &bins.join("classifier"), &a, &log("classifier"), out)?);
-
-    // A simulated scenario starts from a fresh motor: an old checkpoint in
-    // the same directory would be another motor's. A real board resumes.
-    let checkpoint = opts.out.join("estimator.ckpt");
-    if sim && checkpoint.exists() {
-        std::fs::remove_file(&checkpoint)?;
+    if let Some(l) = &opts.log {
+        a.extend([arg("--log"), l.display().to_string()]);
     }
-    let mut a = vec![arg("--checkpoint"), checkpoint.display().to_string()];
+    common(&mut a);
+    let out = if opts.screen == Screen::Off { Stdout::Null } else { Stdout::Inherit };
+    procs.push(Proc::start("classifier", &bins.join("classifier"), a, out, log("classifier"))?);
+
+    let mut a = Vec::new();
     common(&mut a);
     procs.push(Proc::start(
         "estimator",
         &bins.join("estimator"),
-        &a,
-        &log("estimator"),
-        Stdout::Log,
+        a,
+        Stdout::Null,
+        log("estimator"),
     )?);
 
     let mut a = vec![
         arg("--port"),
         port.clone(),
         arg("--record"),
-        opts.out.join("frames.csv").display().to_string(),
+        dir.join("frames.csv").display().to_string(),
     ];
     common(&mut a);
     if lossless {
-        // The estimator and this launcher: both must see the first frame.
-        a.extend([arg("--wait-subscribers"), arg("2")]);
+        // The estimator (and in simulation this launcher): all must see the first frame.
+        let n = if sim { 2 } else { 1 };
+        a.extend([arg("--wait-subscribers"), n.to_string()]);
     }
     procs.push(Proc::start(
         "acquisition",
         &bins.join("acquisition"),
-        &a,
-        &log("acquisition"),
-        Stdout::Log,
+        a,
+        Stdout::Null,
+        log("acquisition"),
     )?);
 
-    // The .hlog: one interval a second, a tagged histogram per stage.
-    let mut hlog_file = std::fs::File::create(opts.out.join("latency.hlog"))?;
-    let mut serializer = V2DeflateSerializer::new();
-    let mut hlog = IntervalLogWriterBuilder::new()
-        .add_comment("fdi latency per stage [ns]; tags name the stages")
-        .with_start_time(std::time::SystemTime::now())
-        .with_base_time(std::time::SystemTime::now())
-        .begin_log_with(&mut hlog_file, &mut serializer)
-        .map_err(|e| anyhow::anyhow!("writing latency.hlog: {e:?}"))?;
-    let tags = [
-        "wire",
-        "acquisition",
-        "hop-frames",
-        "estimator",
-        "hop-estimates",
-        "classifier",
-        "end-to-end",
-        "hop-diagnosis",
-    ];
-
+    let mut hlog = Hlog::open(&dir.join("latency.hlog"), opts.storage, dir)?;
     let start_ns = monotonic_ns();
+    let mut backoff: Vec<Backoff> =
+        procs.iter().map(|_| Backoff { started_ns: start_ns, ..Backoff::default() }).collect();
     let mut interval_start_ns = start_ns;
     let mut last_diag_ns = start_ns;
     let mut failure: Option<String> = None;
@@ -377,21 +490,10 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
             last_diag_ns = now;
         }
         if now - interval_start_ns >= 1_000_000_000 {
-            let start = Duration::from_nanos(interval_start_ns - start_ns);
-            let dur = Duration::from_nanos(now - interval_start_ns);
-            for (h, tag) in obs.latency.interval.iter_mut().zip(tags) {
-                if !h.is_empty() {
-                    hlog.write_histogram(h, start, dur, Tag::new(tag))
-                        .map_err(|e| anyhow::anyhow!("writing latency.hlog: {e:?}"))?;
-                    h.reset();
-                }
-            }
+            write_interval(&mut hlog, &mut obs.latency, start_ns, interval_start_ns, now);
             interval_start_ns = now;
         }
-        if shutdown::requested() {
-            break;
-        }
-        if obs.scenario_done() {
+        if shutdown::requested() || obs.scenario_done() {
             break;
         }
         // A simulated scenario whose end never shows: stop 10 s after the last diagnosis.
@@ -402,8 +504,40 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         if opts.duration.is_some_and(|d| (now - start_ns) as f64 / 1e9 >= d) {
             break;
         }
-        if let Some((name, st)) = procs.iter_mut().find_map(|p| p.exited().map(|st| (p.name, st))) {
-            failure = Some(format!("{name} exited ({st}); see {}", log(name).display()));
+        for (p, b) in procs.iter_mut().zip(backoff.iter_mut()) {
+            if let Some(due) = b.due_ns {
+                if now >= due {
+                    b.due_ns = None;
+                    b.started_ns = now;
+                    match p.restart() {
+                        Ok(()) => eprintln!("fdi: {} restarted (restart {})", p.name, p.restarts),
+                        Err(e) => {
+                            eprintln!("fdi: restarting {} failed ({e:#}); trying again", p.name);
+                            b.due_ns = Some(now + b.delay_ns);
+                        }
+                    }
+                }
+                continue;
+            }
+            let Some(st) = p.exited() else { continue };
+            if !opts.supervise || p.name == "board-sim" {
+                failure = Some(format!("{} exited ({st}); see {}", p.name, p.log_path().display()));
+                break;
+            }
+            b.delay_ns = if now - b.started_ns >= BACKOFF_RESET_NS || b.delay_ns == 0 {
+                BACKOFF_MIN_NS
+            } else {
+                (b.delay_ns * 2).min(BACKOFF_MAX_NS)
+            };
+            b.due_ns = Some(now + b.delay_ns);
+            eprintln!(
+                "fdi: {} exited ({st}); restarting it in {:.0} s (see {})",
+                p.name,
+                b.delay_ns as f64 / 1e9,
+                p.log_path().display()
+            );
+        }
+        if failure.is_some() {
             break;
         }
     }
@@ -415,45 +549,37 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         if let Some(p) = procs.iter_mut().find(|p| p.name == name) {
             let st = p.stop(Duration::from_secs(5));
             if !st.success() && failure.is_none() && !shutdown::requested() {
-                failure = Some(format!("{name} stopped with {st}; see {}", log(name).display()));
+                failure = Some(format!("{name} stopped with {st}; see {}", p.log_path().display()));
             }
         }
     }
     let _ = obs.poll(Duration::from_millis(1));
-    // The last, partial interval.
-    let now = monotonic_ns();
-    for (h, tag) in obs.latency.interval.iter_mut().zip(tags) {
-        if !h.is_empty() {
-            let start = Duration::from_nanos(interval_start_ns - start_ns);
-            hlog.write_histogram(
-                h,
-                start,
-                Duration::from_nanos(now - interval_start_ns),
-                Tag::new(tag),
-            )
-            .map_err(|e| anyhow::anyhow!("writing latency.hlog: {e:?}"))?;
-            h.reset();
-        }
-    }
+    write_interval(&mut hlog, &mut obs.latency, start_ns, interval_start_ns, monotonic_ns());
     drop(hlog);
+    if let Some(mut w) = obs.timeline.take() {
+        w.flush()?;
+    }
 
+    let segs = obs.segments.segments();
     let mut summary = String::new();
     if sim {
-        let segs = segments(&obs.records, SETTLE_S, 60.0);
         let _ = writeln!(
             summary,
             "Diagnosis against the injected faults ({} diagnoses):",
-            obs.records.len()
+            obs.diagnoses
         );
         summary += &format_segments(&segs, SETTLE_S, 60.0);
-    } else {
-        let _ = writeln!(summary, "{} diagnoses", obs.records.len());
-    }
-    if sim {
         let _ = writeln!(
             summary,
             "(launcher saw {} truths, {} frames, {} frames without a truth: lost or altered on the line)",
             obs.truths_seen, obs.frames_seen, obs.frames_unmatched
+        );
+    } else {
+        let _ = writeln!(
+            summary,
+            "{} diagnoses; last state {}",
+            obs.diagnoses,
+            obs.last_state.map_or("none", DiagnosisState::as_str)
         );
     }
     let _ = writeln!(summary, "\nLatency (budget {} ms; wire floor 5.729 ms):", opts.period_ms);
@@ -489,18 +615,27 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
             l.reopens
         );
     }
+    let restarts: Vec<String> = procs
+        .iter()
+        .filter(|p| p.restarts > 0)
+        .map(|p| format!("{} {}", p.name, p.restarts))
+        .collect();
+    if !restarts.is_empty() {
+        let _ = writeln!(summary, "Restarts: {}", restarts.join(", "));
+    }
+    let diag_log = opts.log.clone().unwrap_or_else(|| dir.join("diagnosis.csv"));
     let _ = writeln!(
         summary,
-        "\nDiagnosis log: {}\nFiles in {}: timeline.csv, frames.csv, latency.hlog, summary.txt, *.log",
+        "\nDiagnosis log: {}\nState directory {}: diagnosis.csv, frames.csv, latency.hlog (each rotated), estimator.ckpt, classifier.state, *.log{}",
         diag_log.display(),
-        opts.out.display()
+        dir.display(),
+        if sim && opts.plots { ", timeline.csv, summary.txt" } else { "" }
     );
     if let Some(f) = &failure {
         let _ = writeln!(summary, "\nSTOPPED EARLY: {f}");
     }
-    write_timeline(&opts.out.join("timeline.csv"), &obs.records)?;
-    if opts.plots {
-        match crate::plots::draw_all(&opts.out, &obs.records, &obs.latency) {
+    if sim && opts.plots {
+        match crate::plots::draw_all_stream(dir, &obs.plot, &obs.latency) {
             Ok(files) => {
                 let names: Vec<String> = files
                     .iter()
@@ -513,10 +648,11 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
                 let _ = writeln!(summary, "Plots: {e}");
             }
         }
+        std::fs::write(dir.join("summary.txt"), &summary)?;
     }
-    std::fs::write(opts.out.join("summary.txt"), &summary)?;
     let result = RunResult {
-        records: obs.records,
+        diagnoses: obs.diagnoses,
+        segments: segs,
         latency: obs.latency,
         link: obs.last_link,
         usage: usage_seen,
@@ -529,26 +665,20 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     Ok(result)
 }
 
-/// `timeline.csv`: one row per diagnosis, joined with the truth.
-pub fn write_timeline(path: &Path, records: &[Record]) -> std::io::Result<()> {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(
-        w,
-        "seq,motor_time_s,true_class,reported_class,instant_class,r_ohm,ke_v_per_rpm,e2e_us"
-    )?;
-    for r in records {
-        writeln!(
-            w,
-            "{},{:.3},{},{},{},{},{},{:.1}",
-            r.seq,
-            r.motor_time_s,
-            r.true_class,
-            r.reported,
-            r.instant,
-            r.r_ohm,
-            r.ke_v_per_rpm,
-            r.e2e_ns as f64 / 1e3
-        )?;
+/// Writes the interval that began at `from_ns` and resets its histograms.
+fn write_interval(
+    hlog: &mut Hlog,
+    latency: &mut Latency,
+    start_ns: u64,
+    from_ns: u64,
+    now_ns: u64,
+) {
+    hlog.write_interval(
+        &latency.interval,
+        Duration::from_nanos(from_ns - start_ns),
+        Duration::from_nanos(now_ns.saturating_sub(from_ns)),
+    );
+    for h in &mut latency.interval {
+        h.reset();
     }
-    w.flush()
 }

@@ -25,9 +25,14 @@ struct Args {
     /// Instance name: services fdi/INSTANCE/….
     #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     instance: String,
-    /// Write the decoded frames as CSV (the estimator's replay input).
+    /// Write the decoded frames as CSV (the estimator's replay input),
+    /// rotated under the instance's disk budget.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// The instance's state directory. Default: $STATE_DIRECTORY/INSTANCE,
+    /// /var/lib/fdi/INSTANCE as root, else ~/.local/state/fdi/INSTANCE.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
     /// Back-pressure instead of discarding when a subscriber is full (for
     /// board-sim --fast runs; never on a real board).
     #[arg(long)]
@@ -72,6 +77,8 @@ fn real_main() -> anyhow::Result<()> {
     let Some(port) = args.port.or_else(|| link.port.clone()) else {
         bail!("no serial port: give --port <device> or set port in the [link] table");
     };
+    let storage = file.storage()?;
+    let state_dir = shared::state::resolve(&args.instance, args.state_dir.as_deref())?;
     shared::shutdown::install().context("installing signal handlers")?;
     let cfg = AcqConfig {
         port,
@@ -80,6 +87,8 @@ fn real_main() -> anyhow::Result<()> {
         instance: args.instance,
         lossless: args.lossless,
         record: args.record,
+        state_dir,
+        storage,
         max_frames: args.max_frames,
         wait_subscribers: args.wait_subscribers,
     };

@@ -7,7 +7,8 @@
 //! unknown_probability = 0.999  # χ² quantile p for the unknown bound
 //! # unknown_mahalanobis2 = 12.0  # or an explicit bound on r²
 //! hold_estimates = 50          # consecutive estimates before a class is reported
-//! log = "diagnosis.csv"        # diagnosis log, relative to the config file; none by default
+//! log = "diagnosis.csv"        # diagnosis log, relative to the config file; <state dir>/diagnosis.csv by default
+//! stale_after_ms = 2000        # no updated estimate for this long: state "stale"
 //! screen = "auto"              # auto | tui | plain | off
 //! lossless = false             # publish diagnoses with back-pressure (fast test runs)
 //! chart_span_s = 600           # dashboard chart span \[s\]
@@ -19,7 +20,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use shared::{Delivery, Realtime};
+use shared::{Delivery, Realtime, StorageConfig};
 
 use crate::error::ModelError;
 use crate::hysteresis::DEFAULT_HOLD;
@@ -71,8 +72,12 @@ pub struct ClassifierConfig {
     /// Consecutive estimates a new class (or unknown) must hold before it is
     /// reported. By default, 50 (1 s at 20 ms).
     pub hold_estimates: u32,
-    /// The diagnosis log file. By default, none.
+    /// The diagnosis log file. By default, `diagnosis.csv` in the
+    /// instance's state directory.
     pub log: Option<PathBuf>,
+    /// No updated estimate for this long (ms) makes the diagnosis `stale`.
+    /// By default, 2000.
+    pub stale_after_ms: u64,
     /// Screen mode. By default, auto.
     pub screen: ScreenMode,
     /// Publish diagnoses losslessly (back-pressure), for fast runs. By default, false.
@@ -91,6 +96,7 @@ impl Default for ClassifierConfig {
             unknown_mahalanobis2: None,
             hold_estimates: DEFAULT_HOLD,
             log: None,
+            stale_after_ms: crate::diagnoser::DEFAULT_STALE_AFTER_MS,
             screen: ScreenMode::Auto,
             lossless: false,
             chart_span_s: 600,
@@ -146,7 +152,15 @@ pub struct Settings {
     /// Hysteresis hold in estimates.
     pub hold: u32,
     /// Diagnosis log.
-    pub log: Option<PathBuf>,
+    pub log: PathBuf,
+    /// The instance's state directory (warm state, logs).
+    pub state_dir: PathBuf,
+    /// `[storage]`.
+    pub storage: StorageConfig,
+    /// Stale time (ms).
+    pub stale_after_ms: u64,
+    /// Frame period (ms) (`[link] period_ms`): one estimate per period.
+    pub period_ms: u64,
     /// How diagnoses are published.
     pub delivery: Delivery,
     /// Screen, already resolved (never [`ScreenMode::Auto`]).
@@ -166,6 +180,7 @@ impl Settings {
         config: &ClassifierConfig,
         config_dir: Option<&Path>,
         overrides: &Overrides,
+        state_dir: &Path,
     ) -> Result<Self, SettingsError> {
         let rel = |p: &Path| match config_dir {
             Some(dir) if p.is_relative() => dir.join(p),
@@ -197,6 +212,13 @@ impl Settings {
             }
             _ => model.chi2_bound(p),
         };
+        if config.stale_after_ms == 0 {
+            return Err(SettingsError::Value {
+                key: "stale_after_ms",
+                value: "0".to_owned(),
+                message: "must be at least 1 ms, e.g. 2000",
+            });
+        }
         let hold = overrides.hold.unwrap_or(config.hold_estimates);
         if hold == 0 {
             return Err(SettingsError::Value {
@@ -210,7 +232,15 @@ impl Settings {
             model,
             unknown_bound,
             hold,
-            log: overrides.log.clone().or_else(|| config.log.as_deref().map(rel)),
+            log: overrides
+                .log
+                .clone()
+                .or_else(|| config.log.as_deref().map(rel))
+                .unwrap_or_else(|| state_dir.join("diagnosis.csv")),
+            state_dir: state_dir.to_owned(),
+            storage: StorageConfig::default(),
+            stale_after_ms: config.stale_after_ms,
+            period_ms: u64::from(shared::protocol::DEFAULT_PERIOD_MS),
             delivery: if overrides.lossless || config.lossless {
                 Delivery::Lossless
             } else {
@@ -229,12 +259,20 @@ mod tests {
 
     #[test]
     fn defaults_are_the_paper_model_and_chi2_bound() {
-        let sut = Settings::resolve("m", &ClassifierConfig::default(), None, &Overrides::default())
-            .unwrap();
+        let sut = Settings::resolve(
+            "m",
+            &ClassifierConfig::default(),
+            None,
+            &Overrides::default(),
+            Path::new("/s"),
+        )
+        .unwrap();
         assert_eq!(sut.model.name(), "paper");
         assert!((sut.unknown_bound - 10.828).abs() < 1e-3);
         assert_eq!(sut.hold, 50);
         assert_eq!(sut.delivery, Delivery::RealTime);
+        assert_eq!(sut.log, Path::new("/s/diagnosis.csv"));
+        assert_eq!(sut.stale_after_ms, 2000);
     }
 
     #[test]
@@ -245,11 +283,16 @@ mod tests {
         )
         .unwrap();
         let table: ClassifierConfig = cfg.table("classifier").unwrap();
-        let sut =
-            Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &Overrides::default())
-                .unwrap();
+        let sut = Settings::resolve(
+            "m",
+            &table,
+            Some(Path::new("/etc/fdi")),
+            &Overrides::default(),
+            Path::new("/s"),
+        )
+        .unwrap();
         assert_eq!(sut.hold, 7);
-        assert_eq!(sut.log.as_deref(), Some(Path::new("/etc/fdi/d.csv")));
+        assert_eq!(sut.log, Path::new("/etc/fdi/d.csv"));
         assert_eq!(sut.screen, ScreenMode::Off);
         assert_eq!(sut.unknown_bound, 20.0);
         assert_eq!(sut.realtime.cpu, Some(0));
@@ -261,9 +304,10 @@ mod tests {
             unknown_probability: Some(0.99),
             ..Overrides::default()
         };
-        let sut = Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &o).unwrap();
+        let sut = Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &o, Path::new("/s"))
+            .unwrap();
         assert_eq!(sut.hold, 3);
-        assert_eq!(sut.log.as_deref(), Some(Path::new("here.csv")));
+        assert_eq!(sut.log, Path::new("here.csv"));
         assert_eq!(sut.delivery, Delivery::Lossless);
         assert_eq!(sut.screen, ScreenMode::Plain);
         assert!((sut.unknown_bound - 6.635).abs() < 1e-3);
@@ -280,9 +324,12 @@ mod tests {
     #[test]
     fn out_of_range_values_are_errors() {
         let cfg = ClassifierConfig { hold_estimates: 0, ..ClassifierConfig::default() };
-        assert!(Settings::resolve("m", &cfg, None, &Overrides::default()).is_err());
+        assert!(
+            Settings::resolve("m", &cfg, None, &Overrides::default(), Path::new("/s")).is_err()
+        );
         let o = Overrides { unknown_probability: Some(1.5), ..Overrides::default() };
-        let e = Settings::resolve("m", &ClassifierConfig::default(), None, &o).unwrap_err();
+        let e = Settings::resolve("m", &ClassifierConfig::default(), None, &o, Path::new("/s"))
+            .unwrap_err();
         assert!(e.to_string().starts_with("unknown_probability = 1.5"), "{e}");
     }
 }

@@ -1,7 +1,16 @@
 //! [`Diagnoser`]: one [`Estimate`] in, one [`Diagnosis`] out — the model,
-//! the unknown bound and the hysteresis, without any I/O.
+//! the unknown bound, the hysteresis and the diagnosis state, without any I/O.
+//!
+//! The state ([`DiagnosisState`]) is `ok` while a class is reported,
+//! `unknown` while "unknown" is, `changing` while no class has held yet,
+//! and `stale` when no *updated* estimate has come for the stale time:
+//! counted in estimates (one per frame period) while estimates come without
+//! updates (motor stopped, pwm too low, too little excitation), and in
+//! wall-clock time while none come at all ([`Diagnoser::heartbeat`]). A
+//! stale diagnosis names no class; once updates resume, the class reported
+//! before is back at the first estimate that agrees with it.
 
-use shared::{Diagnosis, Estimate, MAX_CLASSES};
+use shared::{CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, MAX_CLASSES};
 
 use crate::bayes::Classification;
 use crate::hysteresis::Hysteresis;
@@ -14,24 +23,89 @@ pub struct Diagnoser {
     bound: f64,
     hysteresis: Hysteresis,
     first_sample_ns: u64,
+    stale_after_estimates: u64,
+    stale_after_ns: u64,
+    since_update: u64,
+    last_estimate_ns: u64,
+    stale: bool,
+    last: Diagnosis,
+}
+
+/// The default stale time: 2000 ms (`[classifier] stale_after_ms`).
+pub const DEFAULT_STALE_AFTER_MS: u64 = 2000;
+
+fn state_of(reported: i32) -> DiagnosisState {
+    match reported {
+        CLASS_NONE => DiagnosisState::Changing,
+        CLASS_UNKNOWN => DiagnosisState::Unknown,
+        _ => DiagnosisState::Ok,
+    }
 }
 
 impl Diagnoser {
     /// `bound`: the squared Mahalanobis distance past which an estimate is
-    /// unknown; `hold`: the hysteresis in estimates.
+    /// unknown; `hold`: the hysteresis in estimates. Stale after
+    /// [`DEFAULT_STALE_AFTER_MS`] at a 20 ms period, no prior class.
     pub fn new(model: Model, bound: f64, hold: u32) -> Self {
-        Self { model, bound, hysteresis: Hysteresis::new(hold), first_sample_ns: 0 }
+        let mut sut = Self {
+            model,
+            bound,
+            hysteresis: Hysteresis::new(hold),
+            first_sample_ns: 0,
+            stale_after_estimates: 0,
+            stale_after_ns: 0,
+            since_update: 0,
+            last_estimate_ns: 0,
+            stale: false,
+            last: Diagnosis::default(),
+        };
+        sut.set_staleness(DEFAULT_STALE_AFTER_MS, 20);
+        sut
     }
 
-    /// Classifies `e`. The diagnosis carries `e`'s seq and stamps;
-    /// `stamps.diagnosis_published_ns` is left for the publisher to set.
-    pub fn diagnose(&mut self, e: &Estimate) -> (Diagnosis, Classification) {
+    /// Stale after `stale_after_ms` without an updated estimate, at one
+    /// estimate per `period_ms`.
+    pub fn with_staleness(mut self, stale_after_ms: u64, period_ms: u64) -> Self {
+        self.set_staleness(stale_after_ms, period_ms);
+        self
+    }
+
+    fn set_staleness(&mut self, stale_after_ms: u64, period_ms: u64) {
+        self.stale_after_estimates = stale_after_ms.div_ceil(period_ms.max(1)).max(1);
+        self.stale_after_ns = stale_after_ms.saturating_mul(1_000_000).max(1);
+    }
+
+    /// Starts with `prior` (the class reported before a restart) waiting to
+    /// be confirmed by the first estimate (see [`Hysteresis::with_prior`]).
+    pub fn with_prior(mut self, prior: i32) -> Self {
+        self.hysteresis = Hysteresis::with_prior(self.hysteresis.hold(), prior);
+        self
+    }
+
+    /// Classifies `e`, which arrived at `now_ns`. The diagnosis carries
+    /// `e`'s seq and stamps; `stamps.diagnosis_published_ns` is left for the
+    /// publisher to set.
+    pub fn diagnose(&mut self, e: &Estimate, now_ns: u64) -> (Diagnosis, Classification) {
         if self.first_sample_ns == 0 {
             self.first_sample_ns = e.stamps.sample_ns;
         }
+        self.last_estimate_ns = now_ns;
+        if e.updated != 0 {
+            self.since_update = 0;
+        } else {
+            self.since_update = self.since_update.saturating_add(1);
+        }
         let c = self.model.classify(e.r_ohm, e.ke_v_per_rpm);
         let instant = c.instant_class(self.bound);
-        let reported = self.hysteresis.update(instant);
+        let stale = self.since_update >= self.stale_after_estimates;
+        let (reported, state) = if stale {
+            self.enter_stale();
+            (CLASS_NONE, DiagnosisState::Stale)
+        } else {
+            self.stale = false;
+            let reported = self.hysteresis.update(instant);
+            (reported, state_of(reported))
+        };
         let mut posteriors = [0.0; MAX_CLASSES];
         posteriors.copy_from_slice(&c.posteriors);
         let d = Diagnosis {
@@ -42,11 +116,48 @@ impl Diagnoser {
             n_classes: c.n_classes as u32,
             reported_class: reported,
             instant_class: instant,
-            _pad: 0,
+            state: state as u8,
+            _pad: [0; 3],
             posteriors,
             mahalanobis2: c.mahalanobis2,
         };
+        self.last = d;
         (d, c)
+    }
+
+    fn enter_stale(&mut self) {
+        if !self.stale {
+            self.stale = true;
+            self.hysteresis.suspend();
+        }
+    }
+
+    /// At `now_ns` with no estimate since the last call: once the stale time
+    /// has passed without any estimate (from `started_ns` if none came
+    /// yet), a `stale` heartbeat diagnosis to publish (no stamps of a frame,
+    /// the last seq and estimate, NaN before the first); `None` while not stale.
+    pub fn heartbeat(&mut self, now_ns: u64, started_ns: u64) -> Option<Diagnosis> {
+        let since = if self.last_estimate_ns == 0 { started_ns } else { self.last_estimate_ns };
+        if now_ns.saturating_sub(since) < self.stale_after_ns {
+            return None;
+        }
+        self.enter_stale();
+        let none_yet = self.last_estimate_ns == 0;
+        Some(Diagnosis {
+            stamps: shared::Stamps::default(),
+            r_ohm: if none_yet { f64::NAN } else { self.last.r_ohm },
+            ke_v_per_rpm: if none_yet { f64::NAN } else { self.last.ke_v_per_rpm },
+            reported_class: CLASS_NONE,
+            instant_class: CLASS_NONE,
+            state: DiagnosisState::Stale as u8,
+            n_classes: self.model.n_classes() as u32,
+            ..self.last
+        })
+    }
+
+    /// Whether the last diagnosis was stale.
+    pub fn is_stale(&self) -> bool {
+        self.stale
     }
 
     /// Seconds from the first estimate's sample instant to `sample_ns`;
@@ -78,7 +189,7 @@ impl Diagnoser {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::{CLASS_NONE, CLASS_UNKNOWN, Stamps};
+    use shared::Stamps;
 
     fn estimate(seq: u64, r: f64) -> Estimate {
         Estimate {
@@ -86,6 +197,7 @@ mod tests {
             stamps: Stamps { sample_ns: 5_000_000_000 + seq * 20_000_000, ..Stamps::default() },
             r_ohm: r,
             ke_v_per_rpm: 0.0295,
+            updated: 1,
             ..Estimate::default()
         }
     }
@@ -94,15 +206,61 @@ mod tests {
     fn copies_seq_and_stamps_and_debounces() {
         let mut sut = Diagnoser::new(Model::paper(), 10.828, 3);
         let mut reported = Vec::new();
+        let mut states = Vec::new();
         for (k, r) in [2.1819, 2.1819, 2.1819, 2.3264, 2.1819, 9.0, 9.0, 9.0].iter().enumerate() {
             let e = estimate(k as u64, *r);
-            let (d, _) = sut.diagnose(&e);
+            let (d, _) = sut.diagnose(&e, 1);
             assert_eq!(d.seq, e.seq);
             assert_eq!(d.stamps, e.stamps);
             assert_eq!(d.n_classes, 5);
             reported.push(d.reported_class);
+            states.push(d.state());
         }
         assert_eq!(reported, [CLASS_NONE, CLASS_NONE, 0, 0, 0, 0, 0, CLASS_UNKNOWN]);
+        use DiagnosisState::*;
+        assert_eq!(states, [Changing, Changing, Ok, Ok, Ok, Ok, Ok, Unknown]);
         assert!((sut.motor_time_s(5_000_000_000 + 7 * 20_000_000) - 0.14).abs() < 1e-12);
+    }
+
+    #[test]
+    fn estimates_without_updates_go_stale_and_the_class_comes_back() {
+        // stale after 100 ms at 20 ms: the 5th estimate without an update
+        let mut sut = Diagnoser::new(Model::paper(), 10.828, 3).with_staleness(100, 20);
+        for k in 0..3 {
+            sut.diagnose(&estimate(k, 2.3264), 1);
+        }
+        let mut states = Vec::new();
+        for k in 3..10 {
+            let e = Estimate { updated: 0, ..estimate(k, 2.3264) };
+            let (d, _) = sut.diagnose(&e, 1);
+            states.push((d.state(), d.reported_class));
+        }
+        use DiagnosisState::*;
+        assert_eq!(&states[..4], &[(Ok, 1); 4]);
+        assert_eq!(&states[4..], &[(Stale, CLASS_NONE); 3]);
+        let (d, _) = sut.diagnose(&estimate(10, 2.3264), 1);
+        assert_eq!((d.state(), d.reported_class), (Ok, 1), "back at once");
+    }
+
+    #[test]
+    fn no_estimates_at_all_give_a_stale_heartbeat() {
+        let mut sut = Diagnoser::new(Model::paper(), 10.828, 1).with_staleness(2000, 20);
+        sut.diagnose(&estimate(7, 2.4658), 1_000_000_000);
+        assert!(sut.heartbeat(2_500_000_000, 0).is_none());
+        let h = sut.heartbeat(3_000_000_000, 0).unwrap();
+        assert!(h.is_heartbeat());
+        assert_eq!((h.state(), h.reported_class, h.seq), (DiagnosisState::Stale, CLASS_NONE, 7));
+        let (d, _) = sut.diagnose(&estimate(8, 2.4658), 3_100_000_000);
+        assert_eq!((d.state(), d.reported_class), (DiagnosisState::Ok, 2));
+    }
+
+    #[test]
+    fn a_prior_that_the_estimate_confirms_is_reported_at_once() {
+        let mut sut = Diagnoser::new(Model::paper(), 10.828, 50).with_prior(1);
+        let (d, _) = sut.diagnose(&estimate(0, 2.3264), 1);
+        assert_eq!((d.state(), d.reported_class), (DiagnosisState::Ok, 1));
+        let mut sut = Diagnoser::new(Model::paper(), 10.828, 50).with_prior(1);
+        let (d, _) = sut.diagnose(&estimate(0, 2.1819), 1);
+        assert_eq!((d.state(), d.reported_class), (DiagnosisState::Changing, CLASS_NONE));
     }
 }

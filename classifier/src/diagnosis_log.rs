@@ -1,11 +1,17 @@
-//! The diagnosis log: one CSV line per diagnosis, appended as it is made.
+//! The diagnosis log: one CSV line per diagnosis, written off the
+//! diagnosis path by a [`shared::LogThread`] into a rotating
+//! [`shared::RotatingLog`].
 //!
-//! Columns: `seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,…,p{n−1},latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns`.
+//! Columns: `seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,…,p{n−1},latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns,state`.
 //!
 //! - `class`: the reported class (after hysteresis): its number, `unknown`
-//!   (the nearest class is past the χ² bound), or `none` (no class has held
-//!   long enough yet, at the start of a run). `instant_class`: this
-//!   estimate's own decision, a number or `unknown`.
+//!   (the nearest class is past the χ² bound), or `none` (no class is
+//!   reported: see `state`). `instant_class`: this estimate's own
+//!   decision, a number or `unknown`.
+//! - `state`: `ok` (a class is reported), `changing` (no class has held
+//!   yet), `unknown`, `stale` (no updated estimate for
+//!   `[classifier] stale_after_ms`; a stale row without a frame has empty
+//!   `motor_time_s`, `latency_us` and `sample_ns` 0), or `degraded`.
 //! - `motor_time_s`: seconds since the sample instant (`stamps.sample_ns`)
 //!   of the first estimate this classifier run received; it restarts at 0
 //!   when a run appends to an existing log. `sample_ns` is the absolute
@@ -13,41 +19,20 @@
 //! - `latency_us`: sample instant to diagnosis published, end to end (SPEC §6).
 //! - Empty `motor_time_s` / `latency_us` where a stamp is missing (0).
 //!
-//! Crash safety: the file is opened `O_APPEND` and each line is formatted
-//! into one reused buffer and handed to the kernel with a single `write(2)`
-//! as soon as it is made, so a crashed process leaves whole lines (a power
-//! loss may still cut the last one). On open, a last line without its
-//! newline is cut back to the previous newline, with a warning, and an
-//! existing file is appended to only if its header is this model's.
+//! Whole lines only, in every file, current or rotated; a torn last line
+//! (power loss) is cut at open; a file with another header (another model
+//! or version) is rotated out, not appended to; a full disk pauses the log
+//! and counts the rows not written (see [`shared::storage`]).
 
-use std::fs::{File, OpenOptions};
 use std::io::Write;
-use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-use shared::Diagnosis;
+use shared::{Diagnosis, DiagnosisState, LogStats, LogThread, RotatingLog, StorageConfig};
 
 use crate::error::LogError;
 use crate::fmt::{class_label, push_prob, push_r2};
-
-/// What [`DiagnosisLog::open`] found.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct OpenReport {
-    /// The file existed with data and is appended to.
-    pub appended: bool,
-    /// Bytes of a torn last line cut off.
-    pub truncated_bytes: u64,
-}
-
-/// An open diagnosis log.
-#[derive(Debug)]
-pub struct DiagnosisLog {
-    file: File,
-    path: PathBuf,
-    buf: Vec<u8>,
-    n_classes: usize,
-    rows: u64,
-}
+use crate::warm::WarmState;
 
 /// The header line (without newline) for a model of `n_classes` classes.
 pub fn header(n_classes: usize) -> String {
@@ -55,111 +40,123 @@ pub fn header(n_classes: usize) -> String {
     for i in 0..n_classes {
         h.push_str(&format!(",p{i}"));
     }
-    h.push_str(",latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns");
+    h.push_str(",latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns,state");
     h
 }
 
-impl DiagnosisLog {
-    /// Opens (creating) `path` for appending; repairs a torn last line and
-    /// writes the header if the file is new or empty.
-    pub fn open(path: &Path, n_classes: usize) -> Result<(Self, OpenReport), LogError> {
-        let io = |what| move |source| LogError::Io { path: path.to_owned(), what, source };
-        let file = OpenOptions::new()
-            .read(true)
-            .append(true)
-            .create(true)
-            .open(path)
-            .map_err(io("open it"))?;
-        let mut report = OpenReport::default();
-        let len = file.metadata().map_err(io("stat it"))?.len();
-        let mut keep = len;
-        if len > 0 {
-            let mut last = [0u8; 1];
-            file.read_exact_at(&mut last, len - 1).map_err(io("read it"))?;
-            if last[0] != b'\n' {
-                keep = last_newline_end(&file, len).map_err(io("read it"))?;
-                file.set_len(keep).map_err(io("truncate its torn last line"))?;
-                report.truncated_bytes = len - keep;
-            }
-        }
-        let expected = header(n_classes);
-        let mut sut =
-            Self { file, path: path.to_owned(), buf: Vec::with_capacity(512), n_classes, rows: 0 };
-        if keep == 0 {
-            sut.buf.extend_from_slice(expected.as_bytes());
-            sut.buf.push(b'\n');
-            sut.flush_line()?;
-        } else {
-            let mut head = vec![0u8; (keep as usize).min(4096)];
-            sut.file.read_exact_at(&mut head, 0).map_err(io("read its header"))?;
-            let first = head.split(|&b| b == b'\n').next().unwrap_or_default();
-            let found = String::from_utf8_lossy(first).trim_end_matches('\r').to_owned();
-            if found != expected {
-                return Err(LogError::Header { path: path.to_owned(), found, expected });
-            }
-            report.appended = true;
-        }
-        Ok((sut, report))
+/// Appends the line of `d` (with its newline) to `buf`. `motor_time_s`:
+/// NaN if unknown. Allocates nothing once `buf` has grown.
+pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes: usize) {
+    let n = n_classes.min(d.n_classes as usize);
+    let _ = write!(buf, "{},", d.seq);
+    if motor_time_s.is_finite() {
+        let _ = write!(buf, "{motor_time_s:.3}");
     }
-
-    /// Appends one line for `d`. `motor_time_s`: NaN if unknown.
-    pub fn append(&mut self, d: &Diagnosis, motor_time_s: f64) -> Result<(), LogError> {
-        let n = self.n_classes.min(d.n_classes as usize);
-        let buf = &mut self.buf;
-        buf.clear();
-        let _ = write!(buf, "{},", d.seq);
-        if motor_time_s.is_finite() {
-            let _ = write!(buf, "{motor_time_s:.3}");
-        }
-        let _ =
-            write!(buf, ",{:.6},{:.8},{}", d.r_ohm, d.ke_v_per_rpm, class_label(d.reported_class));
-        for i in 0..self.n_classes {
-            buf.push(b',');
-            if i < n {
-                push_prob(buf, d.posteriors[i]);
-            }
-        }
+    let _ = write!(buf, ",{:.6},{:.8},{}", d.r_ohm, d.ke_v_per_rpm, class_label(d.reported_class));
+    for i in 0..n_classes {
         buf.push(b',');
-        let s = &d.stamps;
-        if s.sample_ns != 0 && s.diagnosis_published_ns >= s.sample_ns {
-            let _ = write!(buf, "{:.1}", (s.diagnosis_published_ns - s.sample_ns) as f64 / 1e3);
+        if i < n {
+            push_prob(buf, d.posteriors[i]);
         }
-        let nearest = nearest(d, n);
-        let _ = write!(buf, ",{},{},", class_label(d.instant_class), nearest);
-        push_r2(buf, if n > 0 { d.mahalanobis2[nearest] } else { f64::NAN });
-        let _ = writeln!(buf, ",{}", s.sample_ns);
-        self.flush_line()?;
-        self.rows += 1;
-        Ok(())
     }
+    buf.push(b',');
+    let s = &d.stamps;
+    if s.sample_ns != 0 && s.diagnosis_published_ns >= s.sample_ns {
+        let _ = write!(buf, "{:.1}", (s.diagnosis_published_ns - s.sample_ns) as f64 / 1e3);
+    }
+    let nearest = nearest(d, n);
+    let _ = write!(buf, ",{},{},", class_label(d.instant_class), nearest);
+    push_r2(buf, if n > 0 { d.mahalanobis2[nearest] } else { f64::NAN });
+    let _ = writeln!(buf, ",{},{}", s.sample_ns, d.state().as_str());
+}
 
-    fn flush_line(&mut self) -> Result<(), LogError> {
-        // One write(2) on an O_APPEND file: the line lands whole or not at all
-        // (barring a full disk).
-        self.file.write_all(&self.buf).map_err(|source| LogError::Io {
-            path: self.path.clone(),
-            what: "append to it",
+/// What the log thread is handed.
+#[derive(Debug, Clone, Copy)]
+pub enum LogItem {
+    /// A diagnosis and its motor time (NaN if unknown).
+    Row(Diagnosis, f64),
+    /// The warm state to save (on a change of the reported class).
+    Warm(WarmState),
+}
+
+/// Rows the queue to the log thread holds: 20 s of diagnoses at 20 ms.
+pub const QUEUE: usize = 1024;
+
+/// The diagnosis log: the rows go to a writer thread (see the module docs).
+#[derive(Debug)]
+pub struct DiagnosisLog {
+    thread: LogThread<LogItem>,
+    path: PathBuf,
+}
+
+impl DiagnosisLog {
+    /// Opens `path` (see the module docs) and starts its writer thread.
+    /// `lossless`: [`DiagnosisLog::append`] waits for room in the queue
+    /// instead of dropping (fast runs). `warm_path`: where
+    /// [`LogItem::Warm`] items are saved.
+    pub fn open(
+        path: &Path,
+        n_classes: usize,
+        storage: StorageConfig,
+        state_dir: &Path,
+        lossless: bool,
+        warm_path: Option<PathBuf>,
+    ) -> Result<Self, LogError> {
+        let log = RotatingLog::open("diagnosis log", path, &header(n_classes), storage, state_dir)
+            .map_err(LogError::Open)?;
+        let path = log.path().to_owned();
+        let thread = LogThread::spawn(
+            "diagnosis-log",
+            log,
+            QUEUE,
+            lossless,
+            move |item: &LogItem, buf: &mut Vec<u8>| match item {
+                LogItem::Row(d, t) => {
+                    format_row(buf, d, *t, n_classes);
+                    1
+                }
+                LogItem::Warm(w) => {
+                    if let Some(p) = &warm_path {
+                        w.save(p);
+                    }
+                    0
+                }
+            },
+        )
+        .map_err(|source| LogError::Io {
+            path: path.clone(),
+            what: "start its writer thread",
             source,
-        })
+        })?;
+        Ok(Self { thread, path })
     }
 
-    /// Asks the kernel to put the written lines on disk (fdatasync).
-    pub fn sync(&self) -> Result<(), LogError> {
-        self.file.sync_data().map_err(|source| LogError::Io {
-            path: self.path.clone(),
-            what: "sync it",
-            source,
-        })
+    /// Queues one line for `d` (never waits in real time; a full queue is
+    /// counted in [`LogStats::rows_dropped`]).
+    pub fn append(&self, d: &Diagnosis, motor_time_s: f64) -> bool {
+        self.thread.send(LogItem::Row(*d, motor_time_s))
     }
 
-    /// Lines appended by this run (not counting the header).
-    pub fn rows(&self) -> u64 {
-        self.rows
+    /// Queues the warm state to be saved.
+    pub fn save_warm(&self, w: WarmState) {
+        // Not a row: never dropped for a full queue in a way that matters,
+        // the next change saves again.
+        let _ = self.thread.send(LogItem::Warm(w));
     }
 
-    /// The file.
+    /// The log's counters.
+    pub fn stats(&self) -> &Arc<LogStats> {
+        self.thread.stats()
+    }
+
+    /// The current file.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Writes what is queued, syncs, stops the writer.
+    pub fn finish(self) {
+        self.thread.finish();
     }
 }
 
@@ -173,20 +170,9 @@ fn nearest(d: &Diagnosis, n: usize) -> usize {
     best
 }
 
-/// The length of `file` up to and including its last newline (0 if none).
-fn last_newline_end(file: &File, len: u64) -> std::io::Result<u64> {
-    let mut chunk = vec![0u8; 64 * 1024];
-    let mut end = len;
-    while end > 0 {
-        let start = end.saturating_sub(chunk.len() as u64);
-        let part = &mut chunk[..(end - start) as usize];
-        file.read_exact_at(part, start)?;
-        if let Some(i) = part.iter().rposition(|&b| b == b'\n') {
-            return Ok(start + i as u64 + 1);
-        }
-        end = start;
-    }
-    Ok(0)
+/// The state column's values, for readers of the log.
+pub fn parse_state(s: &str) -> Option<DiagnosisState> {
+    DiagnosisState::parse(s)
 }
 
 #[cfg(test)]
@@ -195,6 +181,11 @@ mod tests {
     use shared::{CLASS_NONE, CLASS_UNKNOWN, Stamps};
 
     fn diagnosis(seq: u64, reported: i32) -> Diagnosis {
+        let state = match reported {
+            CLASS_NONE => DiagnosisState::Changing,
+            CLASS_UNKNOWN => DiagnosisState::Unknown,
+            _ => DiagnosisState::Ok,
+        };
         let mut d = Diagnosis {
             seq,
             stamps: Stamps {
@@ -207,6 +198,7 @@ mod tests {
             n_classes: 5,
             reported_class: reported,
             instant_class: 0,
+            state: state as u8,
             ..Diagnosis::default()
         };
         d.posteriors[..5].copy_from_slice(&[0.99, 0.01, 1e-20, 0.0, 0.0]);
@@ -218,21 +210,22 @@ mod tests {
         text.lines().map(|l| l.split(',').map(str::to_owned).collect()).collect()
     }
 
+    fn open(path: &Path) -> DiagnosisLog {
+        let dir = path.parent().unwrap();
+        DiagnosisLog::open(path, 5, StorageConfig::default(), dir, true, None).unwrap()
+    }
+
     #[test]
     fn writes_header_once_and_whole_lines() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("d.csv");
-        {
-            let (mut sut, report) = DiagnosisLog::open(&path, 5).unwrap();
-            assert!(!report.appended);
-            sut.append(&diagnosis(0, CLASS_NONE), 0.0).unwrap();
-            sut.append(&diagnosis(1, 0), 0.02).unwrap();
-        }
-        {
-            let (mut sut, report) = DiagnosisLog::open(&path, 5).unwrap();
-            assert!(report.appended);
-            sut.append(&diagnosis(2, CLASS_UNKNOWN), f64::NAN).unwrap();
-        }
+        let sut = open(&path);
+        sut.append(&diagnosis(0, CLASS_NONE), 0.0);
+        sut.append(&diagnosis(1, 0), 0.02);
+        sut.finish();
+        let sut = open(&path);
+        sut.append(&diagnosis(2, CLASS_UNKNOWN), f64::NAN);
+        sut.finish();
         let text = std::fs::read_to_string(&path).unwrap();
         let r = rows(&text);
         assert_eq!(r.len(), 4);
@@ -248,23 +241,26 @@ mod tests {
         assert_eq!(r[2][10], "6500.0");
         assert_eq!(r[3][1], "");
         assert_eq!(r[1][7], "1.000e-20");
+        assert_eq!(
+            (r[1][15].as_str(), r[2][15].as_str(), r[3][15].as_str()),
+            ("changing", "ok", "unknown")
+        );
     }
 
     #[test]
     fn survives_a_torn_last_line() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("d.csv");
-        {
-            let (mut sut, _) = DiagnosisLog::open(&path, 5).unwrap();
-            sut.append(&diagnosis(0, 0), 0.0).unwrap();
-        }
+        let sut = open(&path);
+        sut.append(&diagnosis(0, 0), 0.0);
+        sut.finish();
         // a crash in the middle of a line (as a foreign writer might leave it)
-        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        let mut f = std::fs::OpenOptions::new().append(true).open(&path).unwrap();
         f.write_all(b"1,0.020,2.18").unwrap();
         drop(f);
-        let (mut sut, report) = DiagnosisLog::open(&path, 5).unwrap();
-        assert_eq!(report.truncated_bytes, 12);
-        sut.append(&diagnosis(2, 0), 0.04).unwrap();
+        let sut = open(&path);
+        sut.append(&diagnosis(2, 0), 0.04);
+        sut.finish();
         let text = std::fs::read_to_string(&path).unwrap();
         let r = rows(&text);
         assert_eq!(r.len(), 3);
@@ -275,21 +271,17 @@ mod tests {
     }
 
     #[test]
-    fn torn_header_is_rewritten() {
+    fn another_header_is_rotated_out_not_appended_to() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("d.csv");
-        std::fs::write(&path, "seq,motor_ti").unwrap();
-        let (_, report) = DiagnosisLog::open(&path, 5).unwrap();
-        assert_eq!(report.truncated_bytes, 12);
-        assert_eq!(std::fs::read_to_string(&path).unwrap(), format!("{}\n", header(5)));
-    }
-
-    #[test]
-    fn other_header_is_refused() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("d.csv");
-        std::fs::write(&path, format!("{}\n", header(3))).unwrap();
-        let e = DiagnosisLog::open(&path, 5).unwrap_err().to_string();
-        assert!(e.contains("header") && e.contains("another --log"), "{e}");
+        std::fs::write(&path, "seq,other\n1,2\n").unwrap();
+        let sut = open(&path);
+        sut.append(&diagnosis(0, 0), 0.0);
+        sut.finish();
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("d.000001.csv")).unwrap(),
+            "seq,other\n1,2\n"
+        );
+        assert!(std::fs::read_to_string(&path).unwrap().starts_with(&header(5)));
     }
 }

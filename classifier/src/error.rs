@@ -159,18 +159,9 @@ pub enum LogError {
         /// Why.
         source: std::io::Error,
     },
-    /// The existing file's header is not the one this model writes.
-    #[error(
-        "diagnosis log {path}: its header is {found:?}, this model writes {expected:?}; give another --log file or move the old one away"
-    )]
-    Header {
-        /// The log file.
-        path: PathBuf,
-        /// The first line found.
-        found: String,
-        /// The header this run would write.
-        expected: String,
-    },
+    /// The log cannot be opened (a wrong path, not a full disk).
+    #[error(transparent)]
+    Open(shared::storage::LogOpenError),
 }
 
 /// The classifier process cannot start or go on.
@@ -185,6 +176,9 @@ pub enum RunError {
     /// The diagnosis log failed.
     #[error(transparent)]
     Log(#[from] LogError),
+    /// Another classifier runs this instance.
+    #[error(transparent)]
+    Lock(#[from] shared::LockError),
     /// The terminal could not be set up for the dashboard.
     #[error("terminal: {0}; use --screen plain or --screen off")]
     Terminal(std::io::Error),

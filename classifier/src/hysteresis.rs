@@ -1,6 +1,11 @@
 //! Hysteresis on the instant decisions: a class (or "unknown") is reported
 //! only once it has held for a number of consecutive estimates, so that one
 //! noisy estimate never flips an alarm.
+//!
+//! A *prior* class (the one reported before a restart or before the
+//! estimates went stale) is reported again at once if the first instant
+//! class agrees with it, and forgotten if it does not: a warm start is
+//! back at once, a changed motor waits for the hold like any new class.
 
 use shared::CLASS_NONE;
 
@@ -15,6 +20,7 @@ pub struct Hysteresis {
     run: u32,
     reported: i32,
     reported_for: u64,
+    prior: i32,
 }
 
 impl Hysteresis {
@@ -28,12 +34,45 @@ impl Hysteresis {
             run: 0,
             reported: CLASS_NONE,
             reported_for: 0,
+            prior: CLASS_NONE,
         }
+    }
+
+    /// As [`Hysteresis::new`], with `prior` (a class or
+    /// [`shared::CLASS_UNKNOWN`]; [`CLASS_NONE`] for none) confirmed by the
+    /// first agreeing instant class.
+    pub fn with_prior(hold: u32, prior: i32) -> Self {
+        Self { prior, ..Self::new(hold) }
+    }
+
+    /// Stops reporting: the reported class becomes [`CLASS_NONE`] and the
+    /// class reported until now becomes the prior (see the module docs).
+    pub fn suspend(&mut self) {
+        if self.reported != CLASS_NONE {
+            self.prior = self.reported;
+        }
+        self.reported = CLASS_NONE;
+        self.candidate = CLASS_NONE;
+        self.run = 0;
+        self.reported_for = 0;
+    }
+
+    /// The prior waiting for confirmation, or [`CLASS_NONE`].
+    pub fn prior(&self) -> i32 {
+        self.prior
     }
 
     /// Takes the next instant class (0.., or [`shared::CLASS_UNKNOWN`]) and
     /// returns the reported class.
     pub fn update(&mut self, instant: i32) -> i32 {
+        let prior = std::mem::replace(&mut self.prior, CLASS_NONE);
+        if prior != CLASS_NONE && instant == prior && self.reported == CLASS_NONE {
+            self.candidate = instant;
+            self.run = self.hold;
+            self.reported = instant;
+            self.reported_for = 1;
+            return self.reported;
+        }
         if instant == self.candidate {
             self.run = self.run.saturating_add(1);
         } else {
@@ -103,6 +142,29 @@ mod tests {
         }
         assert_eq!(sut.update(CLASS_UNKNOWN), CLASS_UNKNOWN);
         assert_eq!(sut.reported_for(), 1);
+    }
+
+    #[test]
+    fn a_prior_is_back_at_once_when_confirmed_and_forgotten_when_not() {
+        let mut sut = Hysteresis::with_prior(5, 2);
+        assert_eq!(sut.update(2), 2);
+        let mut sut = Hysteresis::with_prior(3, 2);
+        assert_eq!(sut.update(1), CLASS_NONE);
+        assert_eq!(sut.update(2), CLASS_NONE, "the prior is gone after one disagreement");
+        assert_eq!(sut.update(2), CLASS_NONE);
+        assert_eq!(sut.update(2), 2);
+    }
+
+    #[test]
+    fn suspend_reports_none_and_keeps_the_class_as_prior() {
+        let mut sut = Hysteresis::new(3);
+        for _ in 0..3 {
+            sut.update(4);
+        }
+        sut.suspend();
+        assert_eq!(sut.reported(), CLASS_NONE);
+        assert_eq!(sut.prior(), 4);
+        assert_eq!(sut.update(4), 4);
     }
 
     #[test]

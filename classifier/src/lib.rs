@@ -23,8 +23,10 @@
 //!   of consecutive estimates; before that [`shared::CLASS_NONE`].
 //! - [`Diagnoser`]: [`shared::Estimate`] → [`shared::Diagnosis`]: model,
 //!   unknown bound ([`chi2_quantile`]), hysteresis.
-//! - [`DiagnosisLog`]: the crash-safe CSV log ([`diagnosis_log`] documents
-//!   the columns).
+//! - [`DiagnosisLog`]: the rotating, whole-line CSV log, written off the
+//!   diagnosis path ([`diagnosis_log`] documents the columns).
+//! - [`WarmState`]: the last reported class in the state directory, so a
+//!   restart reports it again at once.
 //! - [`Monitor`] and [`dashboard::render`]: what the screen shows.
 //! - [`Settings`] from [`ClassifierConfig`] (the `[classifier]` table) and
 //!   [`Overrides`] (the flags), then [`run`]: the process.
@@ -46,13 +48,14 @@ mod offline;
 mod screen;
 mod service;
 mod train;
+mod warm;
 
 pub use bayes::{ClassSpec, Classification, GaussianBayes};
 pub use chi2::{chi2_cdf, chi2_quantile};
 pub use config::{ClassifierConfig, Overrides, ScreenMode, Settings, SettingsError};
 pub use csvio::CsvReader;
-pub use diagnoser::Diagnoser;
-pub use diagnosis_log::{DiagnosisLog, OpenReport};
+pub use diagnoser::{DEFAULT_STALE_AFTER_MS, Diagnoser};
+pub use diagnosis_log::{DiagnosisLog, LogItem};
 pub use error::{ClassDefect, CsvError, LogError, ModelError, OfflineError, RunError, TrainError};
 pub use fmt::class_label;
 pub use hysteresis::{DEFAULT_HOLD, Hysteresis};
@@ -61,3 +64,4 @@ pub use offline::{classify_file, classify_stream};
 pub use screen::{Counters, History, Monitor, Percentiles, View, dashboard};
 pub use service::{RunSummary, run};
 pub use train::{Priors, train, train_from_reader};
+pub use warm::{WarmState, model_identity};

@@ -31,9 +31,15 @@ struct RunArgs {
     /// Model: `paper` (Table 4 on R, the default) or a model file.
     #[arg(long)]
     model: Option<String>,
-    /// Diagnosis log (CSV), appended to.
+    /// Diagnosis log (CSV), appended to; rotated files sit beside it.
+    /// Default: diagnosis.csv in the state directory.
     #[arg(long)]
     log: Option<PathBuf>,
+    /// The instance's state directory (warm state, logs). Default:
+    /// $STATE_DIRECTORY/INSTANCE, /var/lib/fdi/INSTANCE as root, else
+    /// ~/.local/state/fdi/INSTANCE.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
     /// Publish diagnoses with back-pressure (nothing lost), for fast runs.
     #[arg(long)]
     lossless: bool,
@@ -175,8 +181,14 @@ fn serve(args: RunArgs) -> Result<()> {
         unknown_probability: args.unknown_p,
     };
     shared::ipc::validate_instance(&args.instance)?;
+    let storage = file.storage()?;
+    let period_ms = file.period_ms()?;
+    let state_dir = shared::state::resolve(&args.instance, args.state_dir.as_deref())?;
     // Everything that can be wrong with the inputs fails here, before any log line.
-    let settings = Settings::resolve(&args.instance, &table, config_dir.as_deref(), &overrides)?;
+    let mut settings =
+        Settings::resolve(&args.instance, &table, config_dir.as_deref(), &overrides, &state_dir)?;
+    settings.storage = storage;
+    settings.period_ms = u64::from(period_ms);
     let ring = classifier::logging::init(settings.screen == ScreenMode::Tui);
     classifier::run(settings, ring)?;
     Ok(())

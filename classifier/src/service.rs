@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shared::{Diagnosis, Estimate, Inlet, LinkHealth, Outlet, Topic};
+use shared::{Diagnosis, DiagnosisState, Estimate, Inlet, InstanceLock, LinkHealth, Outlet, Topic};
 use tracing::{debug, error, info, trace, warn};
 
 use crate::config::{ScreenMode, Settings};
@@ -17,6 +17,7 @@ use crate::logging::LogRing;
 use crate::screen::thread::{Output, ScreenThread};
 use crate::screen::tui::Tui;
 use crate::screen::{Counters, Monitor, class_text};
+use crate::warm::{WarmState, model_identity};
 
 /// What a run did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -41,13 +42,20 @@ struct Core<'a> {
     counters: Counters,
     monitor: Arc<Mutex<Monitor>>,
     outlet: &'a Outlet<Diagnosis>,
-    log: Option<DiagnosisLog>,
+    log: DiagnosisLog,
+    instance: &'a str,
+    model_id: u64,
+    started_ns: u64,
     last_seq: Option<u64>,
     last_reported: i32,
+    last_state: DiagnosisState,
     last_error_ns: u64,
     suppressed_errors: u64,
     seconds: u64,
     gaps_reported: u64,
+    stale_after_ms: u64,
+    /// Estimates taken since the last tick.
+    since_tick: u64,
 }
 
 impl Core<'_> {
@@ -66,7 +74,20 @@ impl Core<'_> {
         if !(e.r_ohm.is_finite() && e.ke_v_per_rpm.is_finite()) {
             c.nonfinite += 1;
         }
-        let (mut d, _) = self.diagnoser.diagnose(e);
+        let (d, _) = self.diagnoser.diagnose(e, e.stamps.estimate_received_ns);
+        self.publish(d);
+    }
+
+    /// Once a second without estimates: a `stale` heartbeat once the stale
+    /// time has passed.
+    fn on_quiet(&mut self, now_ns: u64) {
+        if let Some(d) = self.diagnoser.heartbeat(now_ns, self.started_ns) {
+            self.publish(d);
+        }
+    }
+
+    /// Publishes, logs and shows `d`.
+    fn publish(&mut self, mut d: Diagnosis) {
         d.stamps.diagnosis_published_ns = shared::monotonic_ns();
         match self.outlet.send(d) {
             Ok(0) => self.counters.unheard += 1,
@@ -79,31 +100,50 @@ impl Core<'_> {
             }
         }
         let t = self.diagnoser.motor_time_s(d.stamps.sample_ns);
-        if let Some(log) = &mut self.log {
-            match log.append(&d, t) {
-                Ok(()) => self.counters.log_rows += 1,
-                Err(err) => {
-                    self.counters.log_errors += 1;
-                    self.report_error(d.stamps.diagnosis_published_ns, || {
-                        format!("diagnosis {} not logged: {err}", d.seq)
-                    });
-                }
-            }
-        }
+        self.log.append(&d, t);
+        let stats = self.log.stats();
+        self.counters.log_rows = stats.rows_written.load(std::sync::atomic::Ordering::Relaxed);
+        self.counters.log_errors =
+            stats.rows_not_written.load(std::sync::atomic::Ordering::Relaxed)
+                + stats.rows_dropped.load(std::sync::atomic::Ordering::Relaxed);
         {
             let mut m = self.monitor.lock().unwrap_or_else(|e| e.into_inner());
             m.record(&d, t, self.diagnoser.hysteresis().reported_for());
             m.set_counters(self.counters);
         }
+        let state = d.state();
+        if state != self.last_state {
+            match state {
+                DiagnosisState::Stale => warn!(
+                    "diagnosis stale: no updated estimate for {} ms (motor stopped, no excitation, or the line down)",
+                    self.stale_after_ms()
+                ),
+                _ if self.last_state == DiagnosisState::Stale => {
+                    info!(
+                        "estimates updated again at estimate {}; diagnosis {}",
+                        d.seq,
+                        state.as_str()
+                    )
+                }
+                _ => {}
+            }
+            self.last_state = state;
+        }
         if d.reported_class != self.last_reported {
             info!(
-                "reported class now {} (was {}) at estimate {}, R̂ {:.4} Ω",
+                "reported class now {} (was {}) at estimate {}, R̂ {:.4} Ω, state {}",
                 class_text(&self.class_names, d.reported_class),
                 class_text(&self.class_names, self.last_reported),
                 d.seq,
-                d.r_ohm
+                d.r_ohm,
+                state.as_str()
             );
             self.last_reported = d.reported_class;
+            // The warm state is the last class actually named (stale and
+            // changing name none, and keep the class before as the prior).
+            if d.reported_class != shared::CLASS_NONE {
+                self.log.save_warm(WarmState::new(self.instance, self.model_id, d.reported_class));
+            }
         }
         trace!(
             seq = d.seq,
@@ -125,6 +165,7 @@ impl Core<'_> {
             let mut e: Estimate = *sample;
             drop(sample);
             e.stamps.estimate_received_ns = shared::monotonic_ns();
+            self.since_tick += 1;
             self.on_estimate(&e);
         }
         Ok(true)
@@ -143,6 +184,10 @@ impl Core<'_> {
                 .record_link(&l, shared::monotonic_ns());
         }
         Ok(())
+    }
+
+    fn stale_after_ms(&self) -> u64 {
+        self.stale_after_ms
     }
 
     /// Once a second: every [`STATS_EVERY_S`], gap warnings and statistics.
@@ -207,35 +252,36 @@ fn ws_err(what: &str, e: impl core::fmt::Debug) -> RunError {
 }
 
 fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, RunError> {
+    let instance = settings.instance.as_str();
+    // One classifier per instance, before anything is published.
+    let _lock = InstanceLock::acquire(instance, "classifier")?;
     shared::shutdown::install().map_err(RunError::Signals)?;
     for w in settings.realtime.apply() {
         warn!("{w}");
     }
-    let instance = settings.instance.as_str();
     let model = &settings.model;
     let node = shared::ipc::node("classifier")?;
     let estimates = Inlet::<Estimate>::open(&node, instance, Topic::Estimates)?;
     let link = Inlet::<LinkHealth>::open(&node, instance, Topic::Link)?;
     let outlet = Outlet::<Diagnosis>::open(&node, instance, Topic::Diagnosis, settings.delivery)?;
-    let log = match &settings.log {
-        None => None,
-        Some(path) => {
-            let (log, report) = DiagnosisLog::open(path, model.n_classes())?;
-            if report.truncated_bytes > 0 {
-                warn!(
-                    "diagnosis log {}: cut {} bytes of a torn last line (an earlier run stopped mid-line)",
-                    path.display(),
-                    report.truncated_bytes
-                );
-            }
-            info!(
-                "diagnosis log {} ({})",
-                path.display(),
-                if report.appended { "appending" } else { "new" }
-            );
-            Some(log)
-        }
-    };
+    let model_id = model_identity(model);
+    let warm_path = settings.state_dir.join("classifier.state");
+    let prior = WarmState::resume(&warm_path, instance, model_id);
+    if prior != shared::CLASS_NONE {
+        info!(
+            "warm start: class {} was reported before; it is reported again at the first estimate that agrees",
+            crate::fmt::class_label(prior)
+        );
+    }
+    let log = DiagnosisLog::open(
+        &settings.log,
+        model.n_classes(),
+        settings.storage,
+        &settings.state_dir,
+        settings.delivery == shared::Delivery::Lossless,
+        Some(warm_path),
+    )?;
+    info!("diagnosis log {}", log.path().display());
     let monitor = Arc::new(Mutex::new(Monitor::new(
         instance,
         model,
@@ -244,18 +290,26 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
         settings.chart_span_s,
     )));
     let mut core = Core {
-        diagnoser: Diagnoser::new(model.clone(), settings.unknown_bound, settings.hold),
+        diagnoser: Diagnoser::new(model.clone(), settings.unknown_bound, settings.hold)
+            .with_staleness(settings.stale_after_ms, settings.period_ms)
+            .with_prior(prior),
         class_names: (0..model.n_classes()).map(|i| model.class_name(i).to_owned()).collect(),
         counters: Counters::default(),
         monitor: monitor.clone(),
         outlet: &outlet,
         log,
+        instance,
+        model_id,
+        started_ns: shared::monotonic_ns(),
         last_seq: None,
         last_reported: shared::CLASS_NONE,
+        last_state: DiagnosisState::Changing,
         last_error_ns: 0,
         suppressed_errors: 0,
         seconds: 0,
         gaps_reported: 0,
+        stale_after_ms: settings.stale_after_ms,
+        since_tick: 0,
     };
 
     let waitset = WaitSetBuilder::new()
@@ -321,7 +375,12 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
                             .map(|()| false)
                     } else if id.has_event_from(&tick_guard) {
                         core.on_second();
-                        core.take_link(&link).and_then(|()| core.take_estimates(&estimates))
+                        let r =
+                            core.take_link(&link).and_then(|()| core.take_estimates(&estimates));
+                        if std::mem::take(&mut core.since_tick) == 0 {
+                            core.on_quiet(shared::monotonic_ns());
+                        }
+                        r
                     } else {
                         Ok(false)
                     };
@@ -354,12 +413,22 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     if let Some(s) = screen {
         s.stop(Duration::from_secs(2));
     }
-    if let Some(log) = &core.log
-        && let Err(e) = log.sync()
-    {
-        error!("{e}");
-    }
+    let stats = core.log.stats().clone();
     let c = core.counters;
+    let log = core.log;
+    log.finish();
+    let not_written = stats.rows_not_written.load(std::sync::atomic::Ordering::Relaxed);
+    let dropped = stats.rows_dropped.load(std::sync::atomic::Ordering::Relaxed);
+    if not_written + dropped > 0 {
+        warn!(
+            "diagnosis log: {not_written} rows not written (disk), {dropped} dropped (queue full)"
+        );
+    }
+    let c = Counters {
+        log_rows: stats.rows_written.load(std::sync::atomic::Ordering::Relaxed),
+        log_errors: not_written + dropped,
+        ..c
+    };
     info!(
         "classifier {instance} stopped ({}): {} estimates, {} missing by gaps, {} log rows, {} publish errors, {} log errors",
         match shared::shutdown::signal() {

@@ -1,4 +1,6 @@
-//! Nothing is allocated per estimate: diagnose, log line, screen state.
+//! Nothing is allocated per estimate on the diagnosis path: diagnose, the
+//! hand-over of the log line to its writer thread, screen state. (The
+//! counter counts this thread only: the writer formats on its own.)
 //! (Its own test binary, for its counting global allocator.)
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -45,7 +47,17 @@ static GLOBAL: Counting = Counting;
 fn steady_state_path_allocates_nothing() {
     let model = Model::paper();
     let dir = tempfile::tempdir().unwrap();
-    let (mut log, _) = DiagnosisLog::open(&dir.path().join("d.csv"), model.n_classes()).unwrap();
+    let log = DiagnosisLog::open(
+        &dir.path().join("d.csv"),
+        model.n_classes(),
+        shared::StorageConfig::default(),
+        dir.path(),
+        // Real time: the hand-over never waits. (A lossless wait on a full
+        // queue sets up the thread's waiting context once, on first use.)
+        false,
+        None,
+    )
+    .unwrap();
     let mut monitor = Monitor::new("motor0", &model, 10.828, 50, 600);
     let mut sut = Diagnoser::new(model, 10.828, 50);
     let mut step = |k: u64| {
@@ -62,19 +74,19 @@ fn steady_state_path_allocates_nothing() {
             ke_v_per_rpm: 0.0295,
             ..Estimate::default()
         };
-        let (mut d, _) = sut.diagnose(&e);
+        let (mut d, _) = sut.diagnose(&e, 1);
         d.stamps.diagnosis_published_ns = shared::monotonic_ns();
         let t = sut.motor_time_s(d.stamps.sample_ns);
-        log.append(&d, t).unwrap();
+        log.append(&d, t);
         monitor.record(&d, t, sut.hysteresis().reported_for());
     };
-    for k in 0..100 {
+    for k in 0..3_000 {
         step(k);
     }
     COUNTING.with(|c| c.set(true));
-    for k in 100..5_000 {
+    for k in 3_000..10_000 {
         step(k);
     }
     COUNTING.with(|c| c.set(false));
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0);
+    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0, "allocations");
 }

@@ -7,8 +7,8 @@
 //! loop (fsync can take milliseconds).
 
 use std::fmt::Write as _;
-use std::fs::{self, File};
-use std::io::{self, Write as _};
+use std::fs;
+use std::io;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Condvar, Mutex, PoisonError};
 use std::thread::JoinHandle;
@@ -17,7 +17,66 @@ use nalgebra::{SMatrix, SVector};
 
 use crate::rls::RlsState;
 
-const MAGIC: &str = "fdi-estimator-checkpoint v1";
+const MAGIC: &str = "fdi-estimator-checkpoint v2";
+const MAGIC_PREFIX: &str = "fdi-estimator-checkpoint ";
+
+/// The estimator's model, as a checkpoint names it: θ = [R, K_E] of
+/// v̄ = R·ī + K_E·ω (SPEC §3). A checkpoint of another model is not resumed.
+pub const MODEL_ID: &str = "v=R*ibar+KE*rpm";
+
+/// What a checkpoint is valid for: it is resumed only by a run whose
+/// identity is the same (and whose λ is the checkpoint's). Anything else
+/// would silently resume another motor's state, or a state the frames of
+/// this run do not fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identity {
+    /// The instance (`fdi/<instance>/…`).
+    pub instance: String,
+    /// The estimator's model ([`MODEL_ID`]).
+    pub model: String,
+    /// Supply voltage assumed (V) (`[motor] v_supply`).
+    pub v_supply: f64,
+    /// `[scaling]`: phase zero code, phase A/code, bridge A/code, PWM full
+    /// scale, rpm/count.
+    pub scaling: [f64; 5],
+}
+
+impl Identity {
+    /// The identity of a run of `instance` with `v_supply` and `scaling`.
+    pub fn new(instance: &str, v_supply: f64, scaling: &shared::Scaling) -> Self {
+        Self {
+            instance: instance.to_owned(),
+            model: MODEL_ID.to_owned(),
+            v_supply,
+            scaling: [
+                scaling.phase_zero_code,
+                scaling.phase_amps_per_code,
+                scaling.bridge_amps_per_code,
+                scaling.pwm_full_scale,
+                scaling.rpm_per_count,
+            ],
+        }
+    }
+
+    /// What differs between a checkpoint's identity (`self`) and the run's,
+    /// in words; `None` if nothing.
+    pub fn mismatch(&self, run: &Self) -> Option<String> {
+        if self.instance != run.instance {
+            Some(format!("it is of instance {}, not {}", self.instance, run.instance))
+        } else if self.model != run.model {
+            Some(format!("it is of model {}, not {}", self.model, run.model))
+        } else if self.v_supply != run.v_supply {
+            Some(format!("it assumed v_supply {} V, this run {} V", self.v_supply, run.v_supply))
+        } else if self.scaling != run.scaling {
+            Some(format!(
+                "it was made with scaling {:?}, this run uses {:?}",
+                self.scaling, run.scaling
+            ))
+        } else {
+            None
+        }
+    }
+}
 
 /// A checkpoint that cannot be read or written.
 #[derive(Debug, thiserror::Error)]
@@ -50,7 +109,11 @@ pub enum CheckpointError {
 /// in an FNV-1a 64 checksum of everything before that line:
 ///
 /// ```text
-/// fdi-estimator-checkpoint v1
+/// fdi-estimator-checkpoint v2
+/// instance motor0
+/// model v=R*ibar+KE*rpm
+/// v_supply 2.4e1
+/// scaling 5.12e2 2e-2 1e-2 2.55e2 4e0
 /// params 2
 /// forgetting_factor 9.999e-1
 /// lifetime_updates 123456
@@ -62,7 +125,9 @@ pub enum CheckpointError {
 /// ```
 ///
 /// Numbers are Rust's shortest round-trip `{:e}` form, matrices row-major,
-/// `last_seq` is `none` before the first frame. [`Checkpoint::save`] writes
+/// `last_seq` is `none` before the first frame. The lines after the magic
+/// up to `params` are the [`Identity`] the state is valid for.
+/// [`Checkpoint::save`] writes
 /// a temporary file beside the target, fsyncs it, renames it over the
 /// target and fsyncs the directory, so a crash at any instant leaves either
 /// the old or the new complete file; [`Checkpoint::load`] checks the
@@ -77,14 +142,7 @@ pub struct Checkpoint<const N: usize> {
     pub state: RlsState<N>,
 }
 
-fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
+use shared::storage::fnv1a64;
 
 fn write_values<'a>(out: &mut String, key: &str, values: impl Iterator<Item = &'a f64>) {
     out.push_str(key);
@@ -102,10 +160,14 @@ fn row_major<const N: usize>(m: &SMatrix<f64, N, N>) -> impl Iterator<Item = &f6
 impl<const N: usize> Checkpoint<N> {
     /// The file's text, into `out` (cleared first; reuse it to write
     /// without allocating once it has grown).
-    pub fn encode_into(&self, out: &mut String) {
+    pub fn encode_into(&self, out: &mut String, id: &Identity) {
         out.clear();
         out.push_str(MAGIC);
         out.push('\n');
+        let _ = writeln!(out, "instance {}", id.instance);
+        let _ = writeln!(out, "model {}", id.model);
+        let _ = writeln!(out, "v_supply {:e}", id.v_supply);
+        write_values(out, "scaling", id.scaling.iter());
         let _ = writeln!(out, "params {N}");
         let _ = writeln!(out, "forgetting_factor {:e}", self.forgetting_factor);
         let _ = writeln!(out, "lifetime_updates {}", self.state.lifetime_updates);
@@ -123,14 +185,14 @@ impl<const N: usize> Checkpoint<N> {
     }
 
     /// The file's text.
-    pub fn encode(&self) -> String {
+    pub fn encode(&self, id: &Identity) -> String {
         let mut s = String::new();
-        self.encode_into(&mut s);
+        self.encode_into(&mut s, id);
         s
     }
 
     /// Parses and checks a checkpoint's text; `path` only names it in errors.
-    pub fn decode(path: &Path, text: &str) -> Result<Self, CheckpointError> {
+    pub fn decode(path: &Path, text: &str) -> Result<(Self, Identity), CheckpointError> {
         let invalid = |reason: String| CheckpointError::Invalid { path: path.to_owned(), reason };
         let body_end = text
             .trim_end_matches('\n')
@@ -148,8 +210,14 @@ impl<const N: usize> Checkpoint<N> {
         }
 
         let mut lines = body.lines();
-        if lines.next() != Some(MAGIC) {
-            return Err(invalid(format!("first line is not `{MAGIC}`")));
+        match lines.next() {
+            Some(MAGIC) => {}
+            Some(l) if l.starts_with(MAGIC_PREFIX) => {
+                return Err(invalid(format!(
+                    "it is `{l}`, written by another version; this one reads `{MAGIC}`"
+                )));
+            }
+            _ => return Err(invalid(format!("first line is not `{MAGIC}`"))),
         }
         let mut field = |key: &str| -> Result<Vec<&str>, CheckpointError> {
             let line = lines.next().ok_or_else(|| invalid(format!("no `{key}` line")))?;
@@ -165,6 +233,10 @@ impl<const N: usize> Checkpoint<N> {
                 _ => Err(invalid(format!("`{key}` needs one value"))),
             }
         };
+        let instance = one("instance", field("instance")?)?;
+        let model = one("model", field("model")?)?;
+        let v_supply_text = one("v_supply", field("v_supply")?)?;
+        let scaling_words = field("scaling")?;
         let params = one("params", field("params")?)?;
         if params != N.to_string() {
             return Err(invalid(format!("made for {params} parameters, this estimator has {N}")));
@@ -172,6 +244,15 @@ impl<const N: usize> Checkpoint<N> {
         let number = |key: &str, w: &str| -> Result<f64, CheckpointError> {
             w.parse::<f64>().map_err(|_| invalid(format!("`{key}`: {w:?} is not a number")))
         };
+        let v_supply = number("v_supply", &v_supply_text)?;
+        if scaling_words.len() != 5 {
+            return Err(invalid(format!("`scaling` needs 5 values, has {}", scaling_words.len())));
+        }
+        let mut scaling = [0.0; 5];
+        for (s, w) in scaling.iter_mut().zip(&scaling_words) {
+            *s = number("scaling", w)?;
+        }
+        let identity = Identity { instance, model, v_supply, scaling };
         let lambda =
             number("forgetting_factor", &one("forgetting_factor", field("forgetting_factor")?)?)?;
         let updates = one("lifetime_updates", field("lifetime_updates")?)?;
@@ -201,11 +282,11 @@ impl<const N: usize> Checkpoint<N> {
         if !(lambda > 0.0 && lambda <= 1.0) {
             return Err(invalid(format!("forgetting factor {lambda} is outside (0, 1]")));
         }
-        Ok(Self { forgetting_factor: lambda, last_seq, state })
+        Ok((Self { forgetting_factor: lambda, last_seq, state }, identity))
     }
 
     /// Reads `path`: `Ok(None)` if there is no such file.
-    pub fn load(path: &Path) -> Result<Option<Self>, CheckpointError> {
+    pub fn load(path: &Path) -> Result<Option<(Self, Identity)>, CheckpointError> {
         match fs::read_to_string(path) {
             Ok(text) => Self::decode(path, &text).map(Some),
             Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
@@ -218,37 +299,22 @@ impl<const N: usize> Checkpoint<N> {
     }
 
     /// Writes `path` atomically (temporary, fsync, rename, fsync directory).
-    pub fn save(&self, path: &Path) -> Result<(), CheckpointError> {
+    pub fn save(&self, path: &Path, id: &Identity) -> Result<(), CheckpointError> {
         let mut text = String::new();
-        self.encode_into(&mut text);
-        write_atomic(path, &temporary_path(path), text.as_bytes())
+        self.encode_into(&mut text, id);
+        write_atomic(path, text.as_bytes())
     }
 }
 
-/// `<path>.tmp`: beside the target, so that the rename stays on one file system.
-pub fn temporary_path(path: &Path) -> PathBuf {
-    let mut name = path.as_os_str().to_owned();
-    name.push(".tmp");
-    PathBuf::from(name)
-}
+pub use shared::storage::temporary_path;
 
-/// Writes `bytes` to `tmp`, fsyncs, renames over `path`, fsyncs the directory.
-pub fn write_atomic(path: &Path, tmp: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let io = |p: &Path, op: &'static str| {
-        let p = p.to_owned();
-        move |source| CheckpointError::Io { path: p, op, source }
-    };
-    let mut f = File::create(tmp).map_err(io(tmp, "create"))?;
-    f.write_all(bytes).map_err(io(tmp, "write"))?;
-    f.sync_all().map_err(io(tmp, "fsync"))?;
-    drop(f);
-    fs::rename(tmp, path).map_err(io(path, "rename the temporary over"))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir, "fsync the directory of"))?;
-    Ok(())
+/// Writes `bytes` over `path` atomically ([`shared::storage::write_atomic`]).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    shared::storage::write_atomic(path, bytes).map_err(|(op, source)| CheckpointError::Io {
+        path: path.to_owned(),
+        op,
+        source,
+    })
 }
 
 #[derive(Debug, Default)]
@@ -269,19 +335,18 @@ pub struct CheckpointWriter<const N: usize> {
 }
 
 impl<const N: usize> CheckpointWriter<N> {
-    /// Starts the thread that writes to `path`.
-    pub fn spawn(path: PathBuf) -> io::Result<Self> {
+    /// Starts the thread that writes to `path` checkpoints valid for `id`.
+    pub fn spawn(path: PathBuf, id: Identity) -> io::Result<Self> {
         let shared: Shared<N> =
             Arc::new((Mutex::new(Slot { pending: None, stop: false }), Condvar::new()));
         let theirs = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("checkpoint".into())
-            .spawn(move || Self::write_loop(&path, &theirs))?;
+            .spawn(move || Self::write_loop(&path, &id, &theirs))?;
         Ok(Self { shared, thread: Some(thread) })
     }
 
-    fn write_loop(path: &Path, shared: &Shared<N>) -> Result<(), CheckpointError> {
-        let tmp = temporary_path(path);
+    fn write_loop(path: &Path, id: &Identity, shared: &Shared<N>) -> Result<(), CheckpointError> {
         let mut text = String::with_capacity(1024);
         let mut failing = false;
         let (lock, cv) = &**shared;
@@ -294,8 +359,8 @@ impl<const N: usize> CheckpointWriter<N> {
                 (slot.pending.take(), slot.stop)
             };
             if let Some(cp) = cp {
-                cp.encode_into(&mut text);
-                match write_atomic(path, &tmp, text.as_bytes()) {
+                cp.encode_into(&mut text, id);
+                match write_atomic(path, text.as_bytes()) {
                     Ok(()) => {
                         if failing {
                             tracing::info!(path = %path.display(), "checkpoint written again");
@@ -375,6 +440,10 @@ mod tests {
         }
     }
 
+    fn id() -> Identity {
+        Identity::new("motor0", 24.0, &shared::Scaling::default())
+    }
+
     fn tmp_dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("est-cp-{}-{name}", std::process::id()));
         let _ = fs::remove_dir_all(&d);
@@ -385,16 +454,16 @@ mod tests {
     #[test]
     fn round_trips_exactly() {
         let cp = sample();
-        let text = cp.encode();
+        let text = cp.encode(&id());
         assert!(text.starts_with(MAGIC));
-        assert_eq!(Checkpoint::<2>::decode(Path::new("x"), &text).unwrap(), cp);
+        assert_eq!(Checkpoint::<2>::decode(Path::new("x"), &text).unwrap(), (cp, id()));
         let fresh = Checkpoint { last_seq: None, ..cp };
-        assert_eq!(Checkpoint::<2>::decode(Path::new("x"), &fresh.encode()).unwrap(), fresh);
+        assert_eq!(Checkpoint::<2>::decode(Path::new("x"), &fresh.encode(&id())).unwrap().0, fresh);
     }
 
     #[test]
     fn refuses_truncated_or_edited_text() {
-        let text = sample().encode();
+        let text = sample().encode(&id());
         for cut in [0, 10, text.len() / 2, text.len() - 5] {
             assert!(Checkpoint::<2>::decode(Path::new("x"), &text[..cut]).is_err(), "cut {cut}");
         }
@@ -408,7 +477,7 @@ mod tests {
     fn refuses_a_p_that_is_not_positive_definite_even_with_good_checksum() {
         let mut cp = sample();
         cp.state.p = Matrix2::new(1.0, 2.0, 2.0, 1.0);
-        let e = Checkpoint::<2>::decode(Path::new("x"), &cp.encode()).unwrap_err().to_string();
+        let e = Checkpoint::<2>::decode(Path::new("x"), &cp.encode(&id())).unwrap_err().to_string();
         assert!(e.contains("positive definite"), "{e}");
     }
 
@@ -417,8 +486,8 @@ mod tests {
         let dir = tmp_dir("save");
         let path = dir.join("est.ckpt");
         assert!(Checkpoint::<2>::load(&path).unwrap().is_none());
-        sample().save(&path).unwrap();
-        assert_eq!(Checkpoint::<2>::load(&path).unwrap(), Some(sample()));
+        sample().save(&path, &id()).unwrap();
+        assert_eq!(Checkpoint::<2>::load(&path).unwrap(), Some((sample(), id())));
         assert!(!temporary_path(&path).exists());
         fs::write(&path, b"\xff\xfe garbage").unwrap();
         assert!(matches!(Checkpoint::<2>::load(&path), Err(CheckpointError::Invalid { .. })));
@@ -429,7 +498,7 @@ mod tests {
     fn writer_thread_writes_the_last_submitted() {
         let dir = tmp_dir("writer");
         let path = dir.join("est.ckpt");
-        let sut = CheckpointWriter::<2>::spawn(path.clone()).unwrap();
+        let sut = CheckpointWriter::<2>::spawn(path.clone(), id()).unwrap();
         let mut cp = sample();
         for k in 0..100 {
             cp.state.lifetime_updates = k;
@@ -437,13 +506,29 @@ mod tests {
         }
         cp.state.lifetime_updates = 1000;
         sut.finish(Some(cp)).unwrap();
-        assert_eq!(Checkpoint::<2>::load(&path).unwrap().unwrap().state.lifetime_updates, 1000);
+        assert_eq!(Checkpoint::<2>::load(&path).unwrap().unwrap().0.state.lifetime_updates, 1000);
         let _ = fs::remove_dir_all(dir);
     }
 
     #[test]
+    fn names_what_differs_and_refuses_an_older_version() {
+        let other = Identity { instance: "motor1".into(), ..id() };
+        assert!(other.mismatch(&id()).unwrap().contains("instance motor1, not motor0"));
+        let volts = Identity { v_supply: 48.0, ..id() };
+        assert!(volts.mismatch(&id()).unwrap().contains("v_supply"));
+        assert_eq!(id().mismatch(&id()), None);
+        let v1 = sample().encode(&id()).replace(MAGIC, "fdi-estimator-checkpoint v1");
+        let body_end = v1.trim_end_matches('\n').rfind('\n').unwrap() + 1;
+        let body = &v1[..body_end];
+        let v1 = format!("{body}fnv1a64 {:016x}\n", fnv1a64(body.as_bytes()));
+        let e = Checkpoint::<2>::decode(Path::new("x"), &v1).unwrap_err().to_string();
+        assert!(e.contains("another version"), "{e}");
+    }
+
+    #[test]
     fn writer_reports_a_failed_final_write() {
-        let sut = CheckpointWriter::<2>::spawn(PathBuf::from("/nonexistent-dir/x.ckpt")).unwrap();
+        let sut =
+            CheckpointWriter::<2>::spawn(PathBuf::from("/nonexistent-dir/x.ckpt"), id()).unwrap();
         assert!(matches!(sut.finish(Some(sample())), Err(CheckpointError::Io { .. })));
     }
 }

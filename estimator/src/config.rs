@@ -1,6 +1,7 @@
 //! The estimator's tables of the one config file (`shared::ConfigFile`):
 //! `[estimator]` ([`EstimatorConfig`], with `[estimator.realtime]`) and
-//! `[motor]` ([`MotorConfig`]).
+//! `[motor]` ([`MotorConfig`]); and `[scaling]`, whose factors a checkpoint
+//! records (a checkpoint made under other scaling is not resumed).
 //!
 //! ```toml
 //! [motor]
@@ -17,7 +18,7 @@
 //! pwm_min = 0.05
 //! period_ms = 20
 //! deadline_tolerance_ms = 10   # a frame later than period + this is a miss
-//! # checkpoint = "/var/lib/fdi/motor0.ckpt"   # default: none
+//! # checkpoint = "/var/lib/fdi/motor0/estimator.ckpt"   # default: estimator.ckpt in the state directory
 //! checkpoint_interval_ms = 5000
 //!
 //! [estimator.realtime]
@@ -75,7 +76,8 @@ pub struct EstimatorConfig {
     /// How late a frame may be before its period counts as a miss (ms). By
     /// default, 10.
     pub deadline_tolerance_ms: u64,
-    /// Checkpoint file. By default, none (no checkpoint).
+    /// Checkpoint file. By default, `estimator.ckpt` in the instance's
+    /// state directory.
     pub checkpoint: Option<PathBuf>,
     /// Checkpoint interval (ms). By default, 5000.
     pub checkpoint_interval_ms: u64,
@@ -111,12 +113,18 @@ pub struct Config {
     pub estimator: EstimatorConfig,
     /// `[motor]`.
     pub motor: MotorConfig,
+    /// `[scaling]` (acquisition's): only to tell whether a checkpoint fits.
+    pub scaling: shared::Scaling,
 }
 
 impl Config {
     /// Takes `[estimator]` and `[motor]` out of `file` (defaults where absent).
     pub fn from_file(file: &ConfigFile) -> Result<Self, ConfigError> {
-        Ok(Self { estimator: file.table("estimator")?, motor: file.table("motor")? })
+        Ok(Self {
+            estimator: file.table("estimator")?,
+            motor: file.table("motor")?,
+            scaling: file.table("scaling")?,
+        })
     }
 
     /// The RLS settings.

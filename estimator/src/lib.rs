@@ -30,7 +30,9 @@ mod replay;
 mod rls;
 mod run;
 
-pub use checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, temporary_path, write_atomic};
+pub use checkpoint::{
+    Checkpoint, CheckpointError, CheckpointWriter, Identity, MODEL_ID, temporary_path, write_atomic,
+};
 pub use config::{Config, EstimatorConfig, MotorConfig, Timing};
 pub use model::{ModelSettings, MotorEstimator, Observation, SettingsError};
 pub use replay::{INPUT_HEADER, OUTPUT_HEADER, ReplayError, ReplaySummary, replay, replay_files};

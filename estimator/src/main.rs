@@ -22,9 +22,15 @@ struct Cli {
     /// Publish with back-pressure (nothing lost; for fast-mode test runs).
     #[arg(long)]
     lossless: bool,
-    /// Checkpoint file to resume from and write to (overrides `[estimator]` checkpoint).
+    /// Checkpoint file to resume from and write to (overrides `[estimator]`
+    /// checkpoint; default: estimator.ckpt in the state directory).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// The instance's state directory (checkpoint). Default:
+    /// $STATE_DIRECTORY/INSTANCE, /var/lib/fdi/INSTANCE as root, else
+    /// ~/.local/state/fdi/INSTANCE.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
     /// Checkpoint interval in ms (overrides `[estimator]` checkpoint_interval_ms; default 5000).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     checkpoint_interval_ms: Option<u64>,
@@ -83,6 +89,10 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             }
             if let Some(path) = cli.checkpoint {
                 opts.checkpoint = Some(path);
+            }
+            if opts.checkpoint.is_none() {
+                let dir = shared::state::resolve(&opts.instance, cli.state_dir.as_deref())?;
+                opts.checkpoint = Some(dir.join("estimator.ckpt"));
             }
             if let Some(ms) = cli.checkpoint_interval_ms {
                 opts.checkpoint_interval = Duration::from_millis(ms);

@@ -17,7 +17,7 @@ use shared::{
     Delivery, Estimate, EstimatorCounters, Frame, Inlet, IpcError, Outlet, Realtime, Topic,
 };
 
-use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter};
+use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, Identity};
 use crate::config::Config;
 use crate::model::{MotorEstimator, SettingsError};
 
@@ -35,6 +35,13 @@ pub struct RunOptions {
     pub checkpoint: Option<PathBuf>,
     /// Checkpoint interval. By default, `[estimator] checkpoint_interval_ms`.
     pub checkpoint_interval: Duration,
+}
+
+impl RunOptions {
+    /// What this run's checkpoints are valid for.
+    pub fn identity(&self) -> Identity {
+        Identity::new(&self.instance, self.config.motor.v_supply, &self.config.scaling)
+    }
 }
 
 impl RunOptions {
@@ -85,6 +92,9 @@ pub enum RunError {
     /// The final checkpoint could not be written.
     #[error("{0}; the estimate of this run is not saved")]
     FinalCheckpoint(CheckpointError),
+    /// Another estimator runs this instance.
+    #[error(transparent)]
+    Lock(#[from] shared::LockError),
 }
 
 /// What a run did.
@@ -126,48 +136,52 @@ fn apply_realtime(rt: &Realtime) {
 }
 
 /// Makes the estimator and resumes it from `path` if that holds a valid
-/// checkpoint; a missing one starts fresh, an invalid one is warned about
-/// and starts fresh too.
+/// checkpoint for `identity` made with this run's λ. A missing file starts
+/// fresh; a damaged one, or one of another instance, model, supply,
+/// scaling or λ, starts fresh with one warning (it is overwritten later).
 pub fn resume_or_fresh(
     config: &Config,
     path: Option<&std::path::Path>,
+    identity: &Identity,
 ) -> Result<(MotorEstimator, bool), SettingsError> {
     let mut estimator = MotorEstimator::new(config.rls(), config.model())?;
     let Some(path) = path else {
         return Ok((estimator, false));
+    };
+    let cold = |why: &str| {
+        tracing::warn!("checkpoint {}: {why}; cold start (it will be overwritten)", path.display());
     };
     match Checkpoint::<2>::load(path) {
         Ok(None) => {
             tracing::info!(path = %path.display(), "no checkpoint yet; starting from θ0, P0");
             Ok((estimator, false))
         }
-        Ok(Some(cp)) => match estimator.resume(&cp) {
-            Ok(()) => {
-                let lambda = config.rls().forgetting_factor;
-                if cp.forgetting_factor != lambda {
-                    tracing::info!(
-                        was = cp.forgetting_factor,
-                        now = lambda,
-                        "checkpoint was made with another forgetting factor"
-                    );
-                }
+        Err(e) => {
+            tracing::warn!("{e}; cold start (it will be overwritten)");
+            Ok((estimator, false))
+        }
+        Ok(Some((cp, found))) => {
+            let lambda = config.rls().forgetting_factor;
+            if let Some(why) = found.mismatch(identity) {
+                cold(&why);
+            } else if cp.forgetting_factor != lambda {
+                cold(&format!(
+                    "it was made with λ = {}, this run uses λ = {lambda}",
+                    cp.forgetting_factor
+                ));
+            } else if let Err(e) = estimator.resume(&cp) {
+                cold(&format!("refused ({e})"));
+            } else {
                 let theta = estimator.rls().theta();
                 tracing::info!(
                     path = %path.display(),
                     r_ohm = theta[0],
                     ke_v_per_rpm = theta[1],
                     lifetime_updates = cp.state.lifetime_updates,
-                    "resumed from checkpoint"
+                    "warm start: resumed from checkpoint"
                 );
-                Ok((estimator, true))
+                return Ok((estimator, true));
             }
-            Err(e) => {
-                tracing::warn!(path = %path.display(), "checkpoint refused ({e}); starting fresh");
-                Ok((estimator, false))
-            }
-        },
-        Err(e) => {
-            tracing::warn!("{e}; starting fresh (it will be overwritten)");
             Ok((estimator, false))
         }
     }
@@ -224,6 +238,8 @@ fn waitset_err(what: &'static str, e: impl core::fmt::Debug) -> RunError {
 pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     opts.config.validate()?;
     let timing = opts.config.timing()?;
+    // One estimator per instance, before anything is read or published.
+    let _lock = shared::InstanceLock::acquire(&opts.instance, "estimator")?;
     shared::shutdown::install()
         .map_err(|source| RunError::Setup { what: "install the SIGINT/SIGTERM handler", source })?;
     install_reset_signal()
@@ -239,14 +255,17 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             return Err(RunError::CheckpointDir(dir.to_owned()));
         }
     }
-    let (mut estimator, resumed) = resume_or_fresh(&opts.config, opts.checkpoint.as_deref())?;
-    let writer =
-        match &opts.checkpoint {
-            Some(path) => Some(CheckpointWriter::<2>::spawn(path.clone()).map_err(|source| {
+    let identity = opts.identity();
+    let (mut estimator, resumed) =
+        resume_or_fresh(&opts.config, opts.checkpoint.as_deref(), &identity)?;
+    let writer = match &opts.checkpoint {
+        Some(path) => {
+            Some(CheckpointWriter::<2>::spawn(path.clone(), identity).map_err(|source| {
                 RunError::Setup { what: "start the checkpoint thread", source }
-            })?),
-            None => None,
-        };
+            })?)
+        }
+        None => None,
+    };
 
     let node = shared::ipc::node("estimator")?;
     let inlet = Inlet::<Frame>::open(&node, &opts.instance, Topic::Frames)?;

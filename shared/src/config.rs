@@ -12,6 +12,7 @@
 //! | `[estimator]` | estimator | RLS settings, checkpoint |
 //! | `[classifier]` | classifier | model, unknown bound, hysteresis, log |
 //! | `[board_sim]` | board-sim | profile, scenario, seed |
+//! | `[storage]` | every process that writes logs | disk budget, rotation ([`crate::StorageConfig`]) |
 //!
 //! Within a table, unknown keys are errors too (`#[serde(deny_unknown_fields)]`
 //! on the table's struct).
@@ -21,7 +22,8 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 
 /// Top-level tables a config file may hold.
-pub const TABLES: &[&str] = &["link", "scaling", "motor", "estimator", "classifier", "board_sim"];
+pub const TABLES: &[&str] =
+    &["link", "scaling", "motor", "estimator", "classifier", "board_sim", "storage"];
 
 /// A config file that cannot be used, with what to fix.
 #[derive(Debug, thiserror::Error)]
@@ -98,6 +100,39 @@ impl ConfigFile {
                 path: self.path.clone(),
                 message: format!("[{name}]: {}", one_line(e.message())),
             }),
+        }
+    }
+}
+
+impl ConfigFile {
+    /// The `[storage]` table, checked ([`crate::StorageConfig::validate`]).
+    pub fn storage(&self) -> Result<crate::StorageConfig, ConfigError> {
+        let s: crate::StorageConfig = self.table("storage")?;
+        s.validate().map_err(|e| ConfigError::Invalid {
+            path: self.path.clone(),
+            message: e.to_string(),
+        })?;
+        Ok(s)
+    }
+
+    /// The frame period (ms) from `[link] period_ms` (by default 20): the
+    /// one fact of acquisition's table that the other processes need.
+    pub fn period_ms(&self) -> Result<u8, ConfigError> {
+        #[derive(serde::Deserialize)]
+        struct Period {
+            period_ms: Option<u8>,
+        }
+        let default = crate::protocol::DEFAULT_PERIOD_MS;
+        match self.root.get("link") {
+            None => Ok(default),
+            Some(v) => {
+                let p: Period =
+                    v.clone().try_into().map_err(|e: toml::de::Error| ConfigError::Invalid {
+                        path: self.path.clone(),
+                        message: format!("[link]: {}", one_line(e.message())),
+                    })?;
+                Ok(p.period_ms.filter(|&p| p > 0).unwrap_or(default))
+            }
         }
     }
 }

@@ -30,6 +30,28 @@ pub const DEFAULT_INSTANCE: &str = "motor0";
 /// ([`EVENT_PUBLISHER_CREATED`]), and every loop receives on each wake-up.
 pub const SUBSCRIBER_BUFFER: usize = 1024;
 
+/// How long a lossless publisher waits for a full subscriber before it
+/// gives up on it (a dead or stuck subscriber): 3 s.
+pub const LOSSLESS_GIVE_UP: Duration = Duration::from_secs(3);
+
+/// The subscribers a lossless publisher gave up waiting for (the last 16).
+#[derive(Debug, Default)]
+struct GaveUp {
+    ids: [u128; 16],
+    next: usize,
+}
+
+impl GaveUp {
+    fn contains(&self, id: u128) -> bool {
+        id != 0 && self.ids.contains(&id)
+    }
+
+    fn insert(&mut self, id: u128) {
+        self.ids[self.next % self.ids.len()] = id;
+        self.next += 1;
+    }
+}
+
 /// Event id sent when a publisher's notifier is created: subscribers wake
 /// and attach before data flows.
 pub const EVENT_PUBLISHER_CREATED: usize = 1;
@@ -202,14 +224,29 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Outlet<T> {
         let mut builder =
             factory.publisher_builder().backpressure_strategy(strategy).max_loaned_samples(2);
         if delivery == Delivery::Lossless {
-            // Wait for a full subscriber, but not past a shutdown request.
-            builder = builder.set_backpressure_handler(|_: &iceoryx2::port::BackpressureInfo| {
-                if crate::shutdown::requested() {
-                    iceoryx2::port::BackpressureAction::DiscardData
-                } else {
-                    iceoryx2::port::BackpressureAction::Retry
-                }
-            });
+            // Wait for a full subscriber, but not past a shutdown request,
+            // and not for a subscriber that has taken nothing for
+            // LOSSLESS_GIVE_UP: a killed process's subscriber stays "full"
+            // until iceoryx2 cleans up its dead node, and a fast run must
+            // not hang on it.
+            // A subscriber given up on once (full for LOSSLESS_GIVE_UP) is not
+            // waited for again when it is full: a dead one (kill -9) stays full
+            // until iceoryx2 removes its node, and must cost one wait, not one
+            // per sample. A live one that drains gets every sample it has room
+            // for: the handler only runs while its buffer is full.
+            let gave_up = std::sync::Arc::new(std::sync::Mutex::new(GaveUp::default()));
+            builder =
+                builder.set_backpressure_handler(move |i: &iceoryx2::port::BackpressureInfo| {
+                    let mut g = gave_up.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                    if crate::shutdown::requested() || g.contains(i.receiver_port_id) {
+                        iceoryx2::port::BackpressureAction::DiscardData
+                    } else if i.elapsed_time >= LOSSLESS_GIVE_UP {
+                        g.insert(i.receiver_port_id);
+                        iceoryx2::port::BackpressureAction::DiscardData
+                    } else {
+                        iceoryx2::port::BackpressureAction::Retry
+                    }
+                });
         }
         let publisher = builder.create().map_err(|e| err("create publisher", &name, e))?;
         let notifier = event_service(node, &name, &service)?

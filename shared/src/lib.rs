@@ -15,23 +15,31 @@
 //! - [`shutdown`]: SIGINT / SIGTERM as a flag.
 //! - [`config`]: the one TOML config file, a table per process.
 //! - [`realtime`]: core pinning, SCHED_FIFO, mlockall ([`Realtime`]).
+//! - [`state`]: the per-instance state directory.
+//! - [`lock`]: one owner per instance and process kind ([`InstanceLock`]).
+//! - [`storage`]: rotating whole-line logs under a disk budget that a full
+//!   disk pauses but never stops ([`RotatingLog`], [`LogThread`]).
 #![warn(missing_docs)]
 
 pub mod clock;
 pub mod config;
 pub mod ipc;
+pub mod lock;
 pub mod messages;
 pub mod protocol;
 pub mod realtime;
 pub mod scaling;
 pub mod shutdown;
+pub mod state;
+pub mod storage;
 
 pub use clock::{monotonic_ns, sleep_until_ns};
 pub use config::{ConfigError, ConfigFile};
 pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, service_name};
+pub use lock::{InstanceLock, LockError};
 pub use messages::{
-    CLASS_NONE, CLASS_UNKNOWN, Diagnosis, Estimate, EstimatorCounters, Frame, LinkHealth,
-    MAX_CLASSES, RawCodes, Stamps, Truth, link_fault,
+    CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Frame,
+    LinkHealth, MAX_CLASSES, RawCodes, Stamps, Truth, link_fault,
 };
 pub use protocol::{
     BAUD, COMMAND_LEN, Command, CommandDecodeError, CommandKind, DecodeStats, FRAME_LEN,
@@ -39,3 +47,4 @@ pub use protocol::{
 };
 pub use realtime::Realtime;
 pub use scaling::{Sample, Scaling, ScalingError};
+pub use storage::{LogStats, LogThread, RotatingLog, StorageConfig};

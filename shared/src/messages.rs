@@ -150,7 +150,7 @@ pub struct Estimate {
 /// One diagnosis per estimate: `fdi/<instance>/diagnosis`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v1::Diagnosis")]
+#[type_name("fdi::v2::Diagnosis")]
 pub struct Diagnosis {
     /// The frame's sequence number.
     pub seq: u64,
@@ -166,12 +166,75 @@ pub struct Diagnosis {
     pub reported_class: i32,
     /// Most probable class of this estimate alone, or [`CLASS_UNKNOWN`].
     pub instant_class: i32,
+    /// The [`DiagnosisState`] as its `u8` (see [`Diagnosis::state`]).
+    pub state: u8,
     /// Padding, always 0.
-    pub _pad: u32,
+    pub _pad: [u8; 3],
     /// Posterior P(ωᵢ | x), paper eq. 20.
     pub posteriors: [f64; MAX_CLASSES],
     /// Squared Mahalanobis distance r² to each class mean.
     pub mahalanobis2: [f64; MAX_CLASSES],
+}
+
+impl Diagnosis {
+    /// The diagnosis state (an unknown value reads as [`DiagnosisState::Changing`]).
+    pub fn state(&self) -> DiagnosisState {
+        DiagnosisState::from_u8(self.state).unwrap_or(DiagnosisState::Changing)
+    }
+
+    /// Whether this is a heartbeat: published without an estimate (to say
+    /// `stale` while none comes), so it has no stamps of a frame.
+    pub fn is_heartbeat(&self) -> bool {
+        self.stamps.sample_ns == 0
+    }
+}
+
+/// What a diagnosis can say, next to its class. The log, the dashboard
+/// and every other view show this one value; a class is named only in
+/// state [`DiagnosisState::Ok`].
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DiagnosisState {
+    /// A class holds: [`Diagnosis::reported_class`] names it.
+    Ok = 0,
+    /// No class is credible yet: at start-up while the estimate converges,
+    /// or after a detected change. The default.
+    #[default]
+    Changing = 1,
+    /// The estimate is far from every class (a fault the model does not know).
+    Unknown = 2,
+    /// No updated estimate for `[classifier] stale_after_ms`: the motor is
+    /// stopped, not excited, or the line is down.
+    Stale = 3,
+    /// The line is too poor to trust.
+    Degraded = 4,
+}
+
+impl DiagnosisState {
+    /// Every state, in `u8` order.
+    pub const ALL: [Self; 5] =
+        [Self::Ok, Self::Changing, Self::Unknown, Self::Stale, Self::Degraded];
+
+    /// The name the log, the screen and the plant see.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Ok => "ok",
+            Self::Changing => "changing",
+            Self::Unknown => "unknown",
+            Self::Stale => "stale",
+            Self::Degraded => "degraded",
+        }
+    }
+
+    /// From the `u8` of [`Diagnosis::state`].
+    pub fn from_u8(v: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(v)).copied()
+    }
+
+    /// From its name.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|st| st.as_str() == s)
+    }
 }
 
 /// Link health, once a second: `fdi/<instance>/link`.

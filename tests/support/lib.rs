@@ -38,6 +38,13 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// Where processes started without `--state-dir` keep their state
+/// (`STATE_DIRECTORY` is set to it, so the default is `<it>/<instance>`):
+/// under the temp dir, never `/var/lib/fdi`.
+pub fn state_root() -> PathBuf {
+    std::env::temp_dir().join("fdi-test-state")
+}
+
 /// A fresh instance name: `<tag>-<pid>-<n>`.
 pub fn instance(tag: &str) -> String {
     format!("{tag}-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::SeqCst))
@@ -85,7 +92,14 @@ pub struct Proc {
 impl Proc {
     /// Spawns `cmd` with stdin closed and stdout piped, stderr inherited.
     pub fn spawn(name: &str, mut cmd: Command) -> Self {
-        cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::inherit());
+        cmd.stderr(Stdio::inherit());
+        Self::spawn_keeping_stderr(name, cmd)
+    }
+
+    /// As [`Proc::spawn`], with stderr as `cmd` sets it (e.g. piped).
+    pub fn spawn_keeping_stderr(name: &str, mut cmd: Command) -> Self {
+        cmd.stdin(Stdio::null()).stdout(Stdio::piped());
+        cmd.env("STATE_DIRECTORY", state_root());
         // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
         unsafe {
             cmd.pre_exec(|| {
@@ -215,6 +229,7 @@ pub fn demo(tag: &str, scenario: &str, seed: u64) -> Demo {
     let dir = TempDir::new(tag);
     let inst = instance(tag);
     let mut cmd = Command::new(bin("fdi"));
+    cmd.env_remove("CARGO");
     cmd.args([
         "demo",
         "--fast",
@@ -271,6 +286,8 @@ pub fn process(name: &str, args: &[&str]) -> Proc {
 pub fn run_to_end(name: &str, args: &[&str]) -> (bool, String) {
     let out = Command::new(bin(name))
         .args(args)
+        .env_remove("CARGO")
+        .env("STATE_DIRECTORY", state_root())
         .env("RUST_LOG", "info")
         .stdin(Stdio::null())
         .output()

@@ -6,3 +6,4 @@ mod acquisition;
 mod board_sim;
 mod pipeline;
 mod resilience;
+mod unattended;

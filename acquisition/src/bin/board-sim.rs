@@ -81,6 +81,8 @@ fn real_main() -> anyhow::Result<()> {
         (None, Some(p)) => Line::Port(p),
         _ => bail!("give exactly one of --link <path> or --port <device>"),
     };
+    // One board-sim per instance: a second would publish a second truth.
+    let _lock = shared::InstanceLock::acquire(&args.instance, "board-sim")?;
     let mut cfg = SimConfig::new(line);
     cfg.fast = args.fast;
     cfg.profile = profile;

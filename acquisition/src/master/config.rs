@@ -93,6 +93,10 @@ pub struct AcqConfig {
     pub lossless: bool,
     /// CSV file of the decoded frames. By default, none.
     pub record: Option<std::path::PathBuf>,
+    /// The instance's state directory (the record's disk budget).
+    pub state_dir: std::path::PathBuf,
+    /// `[storage]`.
+    pub storage: shared::StorageConfig,
     /// Stop after this many valid frames (tests, recordings). By default, none.
     pub max_frames: Option<u64>,
     /// Before the first request, wait for this many subscribers of the

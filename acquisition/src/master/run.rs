@@ -26,9 +26,12 @@ pub enum AcqError {
     /// iceoryx2 failed.
     #[error(transparent)]
     Ipc(#[from] shared::IpcError),
-    /// The record file could not be written.
-    #[error("record file {0}: {1}")]
-    Record(String, std::io::Error),
+    /// The record file could not be opened.
+    #[error(transparent)]
+    Record(#[from] super::record::RecordError),
+    /// Another acquisition runs this instance.
+    #[error(transparent)]
+    Lock(#[from] shared::LockError),
 }
 
 /// Counters of a run (the last link-health report, plus totals).
@@ -104,6 +107,8 @@ fn open(cfg: &AcqConfig) -> Result<Line, PortOpenError> {
 /// Runs until SIGINT / SIGTERM (or `max_frames`): token return, record
 /// flushed, and the counters back.
 pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
+    // One acquisition per instance, before the port or a service is touched.
+    let _lock = shared::InstanceLock::acquire(&cfg.instance, "acquisition")?;
     for w in cfg.link.realtime.apply() {
         tracing::warn!("{w}");
     }
@@ -112,10 +117,8 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
     let frames_out = Outlet::<Frame>::open(&node, &cfg.instance, Topic::Frames, delivery)?;
     let link_out =
         Outlet::<LinkHealth>::open(&node, &cfg.instance, Topic::Link, Delivery::RealTime)?;
-    let mut recorder = match &cfg.record {
-        Some(p) => {
-            Some(Recorder::create(p).map_err(|e| AcqError::Record(p.display().to_string(), e))?)
-        }
+    let recorder = match &cfg.record {
+        Some(p) => Some(Recorder::open(p, cfg.storage, &cfg.state_dir, cfg.lossless)?),
         None => None,
     };
     let period_ms = cfg.link.period_ms;
@@ -157,141 +160,152 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
     let mut next_health_ns = monotonic_ns() + 1_000_000_000;
     tracing::info!(port = %cfg.port, instance = %cfg.instance, period_ms, lossless = cfg.lossless, "acquisition started");
 
-    while !shutdown::requested() {
-        let now = monotonic_ns();
-        match line.as_mut() {
-            None => {
-                if now >= next_open_ns {
-                    match open(cfg) {
-                        Ok(l) => {
-                            h.reopens += 1;
-                            tracing::info!(port = %cfg.port, "port reopened");
-                            line = Some(l);
-                            dec.clear();
-                            backoff = min_backoff;
-                            send_request = true;
-                        }
-                        Err(e) => {
-                            tracing::debug!(error = %e, "reopen failed");
-                            next_open_ns = now + backoff;
-                            backoff = (backoff * 2).min(max_backoff);
-                        }
-                    }
-                    continue;
-                }
-                let _ = sleep_until_ns(next_open_ns.min(next_health_ns));
-            }
-            Some(l) => {
-                if send_request {
-                    send_request = false;
-                    if let Err(e) = l.port.write_all(&request) {
-                        tracing::warn!(error = %e, "sending the request failed");
-                    }
-                    // The first frame is due within two periods.
-                    deadline_ns = monotonic_ns() + 2 * period_ns + tol_ns;
-                    consecutive_misses = 0;
-                }
-                let wake = deadline_ns.min(next_health_ns);
-                let timeout = Duration::from_nanos(wake.saturating_sub(monotonic_ns()));
-                match l.port.read_timeout(&mut buf, timeout) {
-                    Ok(0) => {}
-                    Ok(n) => {
-                        let t = monotonic_ns();
-                        let offset = dec.stats().bytes;
-                        times.push(offset, t);
-                        for (i, &b) in buf[..n].iter().enumerate() {
-                            let Some(raw) = dec.push(b) else { continue };
-                            let last = offset + i as u64;
-                            let first_ns = times.arrival(last + 1 - FRAME_LEN as u64);
-                            let s = cfg.scaling.to_physical(&raw);
-                            let mut f = Frame {
-                                seq,
-                                stamps: Stamps {
-                                    sample_ns: t.saturating_sub(wire_ns),
-                                    first_byte_ns: first_ns,
-                                    last_byte_ns: t,
-                                    ..Stamps::default()
-                                },
-                                raw: RawCodes::from(raw),
-                                ph1_a: s.ph1_a,
-                                ph2_a: s.ph2_a,
-                                ib_a: s.ib_a,
-                                pwm: s.pwm,
-                                rpm: s.rpm,
-                            };
-                            f.stamps.frame_published_ns = monotonic_ns();
-                            if frames_out.send(f)? == 0 {
-                                h.publish_drops += 1;
+    // The loop's errors end it, but never skip the token return below.
+    let mut frame_loop = || -> Result<(), AcqError> {
+        while !shutdown::requested() {
+            let now = monotonic_ns();
+            match line.as_mut() {
+                None => {
+                    if now >= next_open_ns {
+                        match open(cfg) {
+                            Ok(l) => {
+                                h.reopens += 1;
+                                tracing::info!(port = %cfg.port, "port reopened");
+                                line = Some(l);
+                                dec.clear();
+                                backoff = min_backoff;
+                                send_request = true;
                             }
-                            if let Some(r) = recorder.as_mut() {
-                                r.push(&f).map_err(|e| {
-                                    AcqError::Record(r.path().display().to_string(), e)
-                                })?;
+                            Err(e) => {
+                                tracing::debug!(error = %e, "reopen failed");
+                                next_open_ns = now + backoff;
+                                backoff = (backoff * 2).min(max_backoff);
                             }
-                            seq += 1;
-                            last_frame_ns = t;
-                            consecutive_misses = 0;
-                            deadline_ns = t + period_ns + tol_ns;
-                            if cfg.max_frames.is_some_and(|m| seq >= m) {
-                                shutdown::request();
-                            }
-                        }
-                    }
-                    Err(e) => {
-                        if e.kind() != std::io::ErrorKind::Interrupted {
-                            tracing::warn!(port = %cfg.port, error = %e, "port lost; reopening with backoff");
-                            line = None;
-                            next_open_ns = monotonic_ns() + backoff;
-                            deadline_ns = u64::MAX;
                         }
                         continue;
                     }
+                    let _ = sleep_until_ns(next_open_ns.min(next_health_ns));
                 }
-                // Slots that passed without a frame.
-                let now = monotonic_ns();
-                while now > deadline_ns {
-                    h.deadline_misses += 1;
-                    consecutive_misses += 1;
-                    deadline_ns += period_ns;
-                    if consecutive_misses.is_multiple_of(cfg.link.rerequest_after_misses) {
-                        h.rerequests += 1;
-                        tracing::info!(
-                            misses = consecutive_misses,
-                            "no frames; sending the request again"
-                        );
-                        send_request = true;
-                        break;
+                Some(l) => {
+                    if send_request {
+                        send_request = false;
+                        if let Err(e) = l.port.write_all(&request) {
+                            tracing::warn!(error = %e, "sending the request failed");
+                        }
+                        // The first frame is due within two periods.
+                        deadline_ns = monotonic_ns() + 2 * period_ns + tol_ns;
+                        consecutive_misses = 0;
+                    }
+                    let wake = deadline_ns.min(next_health_ns);
+                    let timeout = Duration::from_nanos(wake.saturating_sub(monotonic_ns()));
+                    match l.port.read_timeout(&mut buf, timeout) {
+                        Ok(0) => {}
+                        Ok(n) => {
+                            let t = monotonic_ns();
+                            let offset = dec.stats().bytes;
+                            times.push(offset, t);
+                            for (i, &b) in buf[..n].iter().enumerate() {
+                                let Some(raw) = dec.push(b) else { continue };
+                                let last = offset + i as u64;
+                                let first_ns = times.arrival(last + 1 - FRAME_LEN as u64);
+                                let s = cfg.scaling.to_physical(&raw);
+                                let mut f = Frame {
+                                    seq,
+                                    stamps: Stamps {
+                                        sample_ns: t.saturating_sub(wire_ns),
+                                        first_byte_ns: first_ns,
+                                        last_byte_ns: t,
+                                        ..Stamps::default()
+                                    },
+                                    raw: RawCodes::from(raw),
+                                    ph1_a: s.ph1_a,
+                                    ph2_a: s.ph2_a,
+                                    ib_a: s.ib_a,
+                                    pwm: s.pwm,
+                                    rpm: s.rpm,
+                                };
+                                f.stamps.frame_published_ns = monotonic_ns();
+                                if frames_out.send(f)? == 0 {
+                                    h.publish_drops += 1;
+                                }
+                                if let Some(r) = &recorder {
+                                    r.push(&f);
+                                }
+                                seq += 1;
+                                last_frame_ns = t;
+                                consecutive_misses = 0;
+                                deadline_ns = t + period_ns + tol_ns;
+                                if cfg.max_frames.is_some_and(|m| seq >= m) {
+                                    shutdown::request();
+                                }
+                            }
+                        }
+                        Err(e) => {
+                            if e.kind() != std::io::ErrorKind::Interrupted {
+                                tracing::warn!(port = %cfg.port, error = %e, "port lost; reopening with backoff");
+                                line = None;
+                                next_open_ns = monotonic_ns() + backoff;
+                                deadline_ns = u64::MAX;
+                            }
+                            continue;
+                        }
+                    }
+                    // Slots that passed without a frame.
+                    let now = monotonic_ns();
+                    while now > deadline_ns {
+                        h.deadline_misses += 1;
+                        consecutive_misses += 1;
+                        deadline_ns += period_ns;
+                        if consecutive_misses.is_multiple_of(cfg.link.rerequest_after_misses) {
+                            h.rerequests += 1;
+                            tracing::info!(
+                                misses = consecutive_misses,
+                                "no frames; sending the request again"
+                            );
+                            send_request = true;
+                            break;
+                        }
                     }
                 }
             }
-        }
-        let now = monotonic_ns();
-        if now >= next_health_ns {
-            report(
-                &mut h,
-                &dec,
-                now,
-                line.is_some() && now.saturating_sub(last_frame_ns) < 1_000_000_000,
-            );
-            link_out.send(h)?;
-            h.seq += 1;
-            while next_health_ns <= now {
-                next_health_ns += 1_000_000_000;
-            }
-            if let Some(r) = recorder.as_mut() {
-                r.flush().map_err(|e| AcqError::Record(r.path().display().to_string(), e))?;
+            let now = monotonic_ns();
+            if now >= next_health_ns {
+                report(
+                    &mut h,
+                    &dec,
+                    now,
+                    line.is_some() && now.saturating_sub(last_frame_ns) < 1_000_000_000,
+                );
+                link_out.send(h)?;
+                h.seq += 1;
+                while next_health_ns <= now {
+                    next_health_ns += 1_000_000_000;
+                }
             }
         }
-    }
+        Ok(())
+    };
+    let result = frame_loop();
     if let Some(l) = line.as_mut() {
         let _ = l.port.write_all(&Command::token_return(period_ms).encode());
     }
-    if let Some(r) = recorder.as_mut() {
-        r.flush().map_err(|e| AcqError::Record(r.path().display().to_string(), e))?;
+    if let Some(r) = recorder {
+        let stats = r.stats().clone();
+        r.finish();
+        let not_written = stats.rows_not_written.load(std::sync::atomic::Ordering::Relaxed);
+        let dropped = stats.rows_dropped.load(std::sync::atomic::Ordering::Relaxed);
+        if not_written + dropped > 0 {
+            tracing::warn!(
+                not_written,
+                dropped,
+                "frame record: rows missing (disk failed or queue full)"
+            );
+        }
     }
     // A last report, so the counters of a short run are seen.
     report(&mut h, &dec, monotonic_ns(), false);
-    link_out.send(h)?;
+    let _ = link_out.send(h);
     tracing::info!(frames = seq, ?h, "acquisition stopped");
+    result?;
     Ok(AcqSummary { health: h, published: seq })
 }

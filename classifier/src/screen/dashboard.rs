@@ -98,12 +98,27 @@ fn render_head(frame: &mut Frame, area: Rect, m: &View) {
                         m.class_text(d.reported_class),
                         Style::default().fg(color).add_modifier(Modifier::BOLD),
                     ),
+                    Span::raw("   state "),
+                    Span::styled(
+                        d.state().as_str().to_uppercase(),
+                        Style::default().fg(state_color(d.state())).add_modifier(Modifier::BOLD),
+                    ),
                 ]),
                 Line::raw(second),
             ]
         }
     };
     frame.render_widget(Paragraph::new(lines).block(Block::bordered().title(title)), area);
+}
+
+fn state_color(s: shared::DiagnosisState) -> Color {
+    use shared::DiagnosisState::*;
+    match s {
+        Ok => Color::Green,
+        Changing => Color::Yellow,
+        Unknown | Degraded => Color::Magenta,
+        Stale => Color::Red,
+    }
 }
 
 fn render_posteriors(frame: &mut Frame, area: Rect, m: &View) {

@@ -345,8 +345,9 @@ impl View {
             Some(d) => {
                 let _ = write!(
                     s,
-                    " class {} | instant {} | p",
+                    " class {} | state {} | instant {} | p",
                     self.class_text(d.reported_class),
+                    d.state().as_str(),
                     crate::fmt::class_label(d.instant_class)
                 );
                 let n = d.n_classes as usize;
@@ -430,7 +431,7 @@ mod tests {
         d.posteriors[2] = 0.03;
         sut.record(&d, 12.0, 100);
         let line = sut.view(shared::monotonic_ns()).plain_line();
-        assert!(line.contains("class 3 +1 kg load"), "{line}");
+        assert!(line.contains("class 3 +1 kg load | state ok"), "{line}");
         assert!(line.contains("p 0.000 0.000 0.030 0.970 0.000"), "{line}");
         assert!(line.contains("link no report"), "{line}");
     }

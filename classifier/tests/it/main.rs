@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 
 /// The built binary.
 pub fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_classifier"))
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_classifier"));
+    cmd.env("STATE_DIRECTORY", std::env::temp_dir().join("fdi-test-state"));
+    cmd
 }
 
 /// A unique instance name for this test process.

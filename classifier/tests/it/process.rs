@@ -28,6 +28,7 @@ fn estimate(seq: u64, r: f64) -> Estimate {
         },
         r_ohm: r,
         ke_v_per_rpm: 0.0296,
+        updated: 1,
         ..Estimate::default()
     }
 }
@@ -160,7 +161,7 @@ fn plain_lines_on_stdout_and_torn_log_repaired() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("diagnosis.csv");
     let header = classifier::diagnosis_log::header(5);
-    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1";
+    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1,ok";
     std::fs::write(&log, format!("{header}\n{old_row}\n8,0.020,2.18")).unwrap();
     let node = shared::ipc::node("cls-test").unwrap();
     let estimates =

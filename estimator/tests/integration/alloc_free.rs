@@ -56,6 +56,7 @@ fn frame_to_estimate_allocates_nothing() {
     let mut sut = MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap();
     // the checkpoint writer's buffer, sized as the writer thread sizes it
     let mut text = String::with_capacity(1024);
+    let id = estimator::Identity::new("motor0", 24.0, &shared::Scaling::default());
     let n = allocations_in(|| {
         for seq in 0..20_000u64 {
             // gaps, low-pwm frames, a constant stretch, and a restart of the sequence
@@ -70,7 +71,7 @@ fn frame_to_estimate_allocates_nothing() {
             std::hint::black_box(e);
         }
         sut.reset_covariance();
-        sut.checkpoint().encode_into(&mut text);
+        sut.checkpoint().encode_into(&mut text, &id);
     });
     assert_eq!(n, 0, "allocations on the per-frame path");
     assert!(sut.counters().updates > 10_000);

@@ -6,7 +6,12 @@ use std::process::Command;
 use crate::{BIN, TempDir, excited};
 
 fn run(args: &[&str]) -> (i32, String) {
-    let out = Command::new(BIN).args(args).env("RUST_LOG", "error").output().unwrap();
+    let out = Command::new(BIN)
+        .args(args)
+        .env("RUST_LOG", "error")
+        .env("STATE_DIRECTORY", std::env::temp_dir().join("fdi-test-state"))
+        .output()
+        .unwrap();
     (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
 }
 

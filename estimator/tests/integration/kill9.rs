@@ -25,11 +25,11 @@ fn checkpoint_survives_kill_9_between_and_during_writes() {
     let cycles = 25;
     let mut mid_write = 0u32;
 
+    // One instance throughout: a checkpoint is resumed only by its own instance.
+    let instance = unique("kill");
+    let frames =
+        Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::RealTime).unwrap();
     for cycle in 0..cycles {
-        // A fresh instance per run: no dead subscriber of a killed run in the way.
-        let instance = unique("kill");
-        let frames =
-            Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::RealTime).unwrap();
         let args = [
             "--instance",
             &instance,
@@ -59,8 +59,9 @@ fn checkpoint_survives_kill_9_between_and_during_writes() {
             frames.send(excited(seq)).unwrap();
             seq += 1;
             if seq.is_multiple_of(16)
-                && let Some(cp) =
-                    Checkpoint::<2>::load(&ckpt).expect("torn checkpoint while running")
+                && let Some(cp) = Checkpoint::<2>::load(&ckpt)
+                    .expect("torn checkpoint while running")
+                    .map(|c| c.0)
             {
                 assert!(cp.state.lifetime_updates >= last_updates);
                 loads += 1;
@@ -74,7 +75,8 @@ fn checkpoint_survives_kill_9_between_and_during_writes() {
         mid_write += u32::from(estimator::temporary_path(&ckpt).exists());
 
         let cp = Checkpoint::<2>::load(&ckpt)
-            .unwrap_or_else(|e| panic!("cycle {cycle}: torn checkpoint after kill -9: {e}"));
+            .unwrap_or_else(|e| panic!("cycle {cycle}: torn checkpoint after kill -9: {e}"))
+            .map(|c| c.0);
         if let Some(cp) = cp {
             assert!(
                 cp.state.lifetime_updates >= last_updates,

@@ -68,6 +68,7 @@ impl Proc {
     pub fn spawn(args: &[&str], stderr: &Path) -> Self {
         let err = fs::File::create(stderr).unwrap();
         let child = Command::new(BIN)
+            .env("STATE_DIRECTORY", std::env::temp_dir().join("fdi-test-state"))
             .args(args)
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())

@@ -159,7 +159,7 @@ fn one_estimate_per_frame_converges_counts_and_resumes_after_sigterm() {
     assert!(status.success(), "exit {status}:\n{}", p.stderr());
     let stderr = p.stderr();
     assert!(stderr.contains("checkpoint written"), "{stderr}");
-    let cp = Checkpoint::<2>::load(&ckpt).unwrap().expect("checkpoint on exit");
+    let (cp, _) = Checkpoint::<2>::load(&ckpt).unwrap().expect("checkpoint on exit");
     assert_eq!(cp.last_seq, Some(1001));
     let final_theta = cp.state.theta;
     assert!((final_theta[0] - R).abs() < 1e-3);
@@ -172,7 +172,7 @@ fn one_estimate_per_frame_converges_counts_and_resumes_after_sigterm() {
     let first = again[0];
     assert!((first.r_ohm - final_theta[0]).abs() < 1e-6, "resumed R̂ = {}", first.r_ohm);
     assert_eq!(first.counters.frames, 1);
-    assert!(p.stderr().contains("resumed from checkpoint"), "{}", p.stderr());
+    assert!(p.stderr().contains("warm start: resumed from checkpoint"), "{}", p.stderr());
 
     p.signal(libc::SIGINT);
     let status = p.wait();
@@ -185,7 +185,7 @@ fn corrupt_checkpoint_is_warned_about_and_replaced() {
     let _dog = Watchdog::new("corrupt checkpoint", Duration::from_secs(120));
     let dir = TempDir::new("corrupt");
     let ckpt = dir.path("est.ckpt");
-    std::fs::write(&ckpt, "fdi-estimator-checkpoint v1\nparams 2\ngarbage\n").unwrap();
+    std::fs::write(&ckpt, "fdi-estimator-checkpoint v2\nparams 2\ngarbage\n").unwrap();
     let instance = unique("test");
     let rig = Rig::open(&instance);
     let args = ["--instance", &instance, "--lossless", "--checkpoint", ckpt.to_str().unwrap()];
@@ -213,7 +213,8 @@ fn corrupt_checkpoint_is_warned_about_and_replaced() {
     let status = p.wait();
     let stderr = p.stderr();
     assert!(status.success(), "exit {status}:\n{stderr}");
-    assert!(stderr.contains("WARN") && stderr.contains("starting fresh"), "{stderr}");
-    let cp = Checkpoint::<2>::load(&ckpt).unwrap().expect("valid checkpoint replaces the bad one");
+    assert!(stderr.contains("WARN") && stderr.contains("cold start"), "{stderr}");
+    let (cp, _) =
+        Checkpoint::<2>::load(&ckpt).unwrap().expect("valid checkpoint replaces the bad one");
     assert_eq!(cp.last_seq, Some(seq - 1));
 }
