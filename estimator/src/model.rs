@@ -107,7 +107,10 @@ impl MotorEstimator {
         self.counters.frames += 1;
         self.generation += 1;
         match self.next_seq {
-            Some(next) if obs.seq > next => self.counters.lost_frames += obs.seq - next,
+            Some(next) if obs.seq > next => {
+                self.counters.lost_frames =
+                    self.counters.lost_frames.saturating_add(obs.seq - next);
+            }
             Some(next) if obs.seq < next => {
                 tracing::info!(
                     from = next - 1,

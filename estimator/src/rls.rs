@@ -298,7 +298,10 @@ impl<const N: usize> RlsState<N> {
         if (self.p - self.p.transpose()).amax() > 1e-9 * scale {
             return Err(RlsStateError::NotSymmetric);
         }
-        if !positive_definite(&((self.p + self.p.transpose()) * 0.5)) {
+        // The matrix restore() stores, halved first so that huge entries
+        // cannot overflow to infinity in the sum.
+        let sym = self.p * 0.5 + self.p.transpose() * 0.5;
+        if !all_finite(&sym) || !positive_definite(&sym) {
             return Err(RlsStateError::NotPositiveDefinite);
         }
         if (0..N).any(|i| self.window[(i, i)] < 0.0) {
@@ -552,7 +555,7 @@ impl<const N: usize> Rls<N> {
     pub fn restore(&mut self, state: &RlsState<N>) -> Result<(), RlsStateError> {
         state.check()?;
         self.theta = state.theta;
-        self.p = (state.p + state.p.transpose()) * 0.5;
+        self.p = state.p * 0.5 + state.p.transpose() * 0.5;
         self.window = state.window;
         self.lifetime_updates = state.lifetime_updates;
         Ok(())
@@ -835,6 +838,11 @@ mod tests {
         assert_eq!(sut.restore(&bad), Err(RlsStateError::NotPositiveDefinite));
         bad.p = Matrix2::new(1.0, 0.5, 0.0, 1.0);
         assert_eq!(sut.restore(&bad), Err(RlsStateError::NotSymmetric));
+        // found by fuzzing: (P + Pᵀ) overflowed to ∞ for entries near f64::MAX
+        bad.p = Matrix2::new(1e308, 0.0, 0.0, 1e-2);
+        assert!(sut.restore(&bad).is_ok());
+        assert!(sut.state().p.iter().all(|v| v.is_finite()));
+        assert_eq!(sut.restore(&before), Ok(()));
         assert_eq!(sut.state(), before);
     }
 

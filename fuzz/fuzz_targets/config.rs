@@ -1,0 +1,114 @@
+//! The one config file: `shared::ConfigFile::parse`, then every table taken
+//! out with its real type and checked as the processes do.
+//!
+//! - `[link]` → `acquisition::master::LinkConfig`, `.validate()`
+//! - `[scaling]` → `shared::Scaling`, `.validate()`, then the conversions
+//! - `[motor]` + `[estimator]` → `estimator::Config::from_file`, `.validate()`;
+//!   a valid one must make `RunOptions` and a `MotorEstimator`, which then
+//!   runs a few frames, and its checkpoint (with the run's identity) must
+//!   decode to the same
+//! - `[classifier]` → `classifier::ClassifierConfig`, `Settings::resolve`
+//!   (with the model forced to the built-in `paper`: the fuzzer must not
+//!   open files it names)
+//! - `[storage]` → `shared::StorageConfig`, `.validate()`
+//!
+//! `[board_sim]` has no type: board-sim takes its settings from the command
+//! line only, so the table is accepted by `ConfigFile::parse` and read by no one.
+#![no_main]
+
+use std::path::Path;
+
+use acquisition::master::LinkConfig;
+use classifier::{ClassifierConfig, Overrides, Settings};
+use estimator::{Checkpoint, MotorEstimator, Observation, RunOptions};
+use libfuzzer_sys::fuzz_target;
+use shared::{ConfigFile, RawFrame, Scaling, StorageConfig};
+
+fn scaling(s: &Scaling) {
+    if s.validate().is_err() {
+        return;
+    }
+    for raw in [
+        RawFrame::default(),
+        RawFrame { ph1: 1023, ph2: 1023, ib: 1023, pwm: 255, rpm: 255 },
+        RawFrame { ph1: 512, ph2: 511, ib: 100, pwm: 128, rpm: 75 },
+    ] {
+        let _ = s.to_physical(&raw);
+    }
+    for x in [0.0, -1.0, 1.0, 1e300, -1e300, f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        assert!(s.phase_code(x) <= 1023);
+        assert!(s.bridge_code(x) <= 1023);
+        let _ = (s.pwm_byte(x), s.rpm_byte(x));
+    }
+}
+
+fn estimator(file: &ConfigFile) {
+    let Ok(config) = estimator::Config::from_file(file) else { return };
+    let _ = config.timing();
+    if let Err(e) = config.validate() {
+        let _ = e.to_string();
+        return;
+    }
+    config.timing().expect("a validated config has its timing");
+    let opts =
+        RunOptions::from_config(config.clone()).expect("a validated config makes RunOptions");
+    let id = opts.identity();
+    let mut est = MotorEstimator::new(config.rls(), config.model())
+        .expect("a validated config builds a MotorEstimator");
+    for k in 0..24u64 {
+        let pwm = 0.3 + 0.05 * (k % 11) as f64;
+        let ibar = 0.5 + 0.3 * (k % 7) as f64;
+        est.step(Observation {
+            seq: k,
+            ib_a: ibar * pwm,
+            pwm,
+            rpm: (pwm * 24.0 - 2.2 * ibar) / 0.04,
+        });
+    }
+    let cp = est.checkpoint();
+    let text = cp.encode(&id);
+    match Checkpoint::<2>::decode(Path::new("fuzz.ckpt"), &text) {
+        Ok((back, back_id)) => {
+            assert_eq!(back, cp, "checkpoint of a live estimator changed on the way");
+            // Config::validate leaves [scaling] to acquisition; with a valid
+            // one every identity number is finite, so == is the right test.
+            if config.scaling.validate().is_ok() {
+                assert_eq!(back_id, id, "identity changed on the way");
+            }
+        }
+        Err(e) => panic!("checkpoint of a live estimator does not decode: {e}\n{text}"),
+    }
+}
+
+fn classifier(file: &ConfigFile) {
+    let Ok(mut c) = file.table::<ClassifierConfig>("classifier") else { return };
+    c.model = "paper".to_owned();
+    // The state directory is only joined to, never touched, by resolve.
+    let state_dir = Path::new("/nonexistent/fdi-fuzz-state");
+    if let Ok(s) = Settings::resolve("fuzz", &c, None, &Overrides::default(), state_dir) {
+        assert!(s.hold >= 1);
+        assert!(!s.unknown_bound.is_nan());
+    }
+}
+
+fuzz_target!(|data: &[u8]| {
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    let file = match ConfigFile::parse(Path::new("fuzz.toml"), text) {
+        Ok(f) => f,
+        Err(e) => {
+            let _ = e.to_string();
+            return;
+        }
+    };
+    if let Ok(link) = file.table::<LinkConfig>("link") {
+        let _ = link.validate().map_err(|e| e.to_string());
+    }
+    if let Ok(s) = file.table::<Scaling>("scaling") {
+        scaling(&s);
+    }
+    estimator(&file);
+    classifier(&file);
+    if let Ok(s) = file.table::<StorageConfig>("storage") {
+        let _ = s.validate().map_err(|e| e.to_string());
+    }
+});
