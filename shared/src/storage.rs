@@ -639,12 +639,15 @@ impl<T: Send + 'static> LogThread<T> {
     {
         let (tx, rx): (SyncSender<T>, Receiver<T>) = std::sync::mpsc::sync_channel(capacity);
         let stats = log.stats();
+        // A batch is written whole into one file: keep it well under file_bytes.
+        let batch =
+            BATCH_BYTES.min(usize::try_from(log.config.file_bytes / 4).unwrap_or(BATCH_BYTES));
         let handle = std::thread::Builder::new().name(name.to_owned()).spawn(move || {
-            let mut buf = Vec::with_capacity(BATCH_BYTES + 4096);
+            let mut buf = Vec::with_capacity(batch + 4096);
             while let Ok(first) = rx.recv() {
                 buf.clear();
                 let mut rows = format(&first, &mut buf);
-                while buf.len() < BATCH_BYTES {
+                while buf.len() < batch {
                     match rx.try_recv() {
                         Ok(item) => rows += format(&item, &mut buf),
                         Err(_) => break,
