@@ -86,18 +86,23 @@ fn family(dir: &Path, stem: &str, ext: &str) -> Vec<(String, String)> {
     if dir.join(format!("{stem}.{ext}")).exists() {
         names.push(format!("{stem}.{ext}"));
     }
+    // A file rotated away (or removed by the budget) between the listing and
+    // the read is skipped: this run of the family is read again later.
     names
         .into_iter()
-        .map(|n| {
-            let text = std::fs::read_to_string(dir.join(&n)).unwrap();
-            (n, text)
+        .filter_map(|n| {
+            let text = std::fs::read_to_string(dir.join(&n)).ok()?;
+            Some((n, text))
         })
         .collect()
 }
 
 /// Checks every file of a CSV family: its header first, whole lines, one
 /// width; returns the rows (after the headers) of all files in order.
-fn csv_rows(dir: &Path, stem: &str) -> Vec<Vec<String>> {
+/// `live`: the writer may be in the middle of a write(2), which a reader
+/// can see half done: the last, unfinished line of the newest file is
+/// skipped instead of failing (once the writers have stopped, pass false).
+fn csv_rows_of(dir: &Path, stem: &str, live: bool) -> Vec<Vec<String>> {
     let files = family(dir, stem, "csv");
     if files.is_empty() {
         return Vec::new();
@@ -105,9 +110,15 @@ fn csv_rows(dir: &Path, stem: &str) -> Vec<Vec<String>> {
     let header = files.last().unwrap().1.lines().next().unwrap().to_owned();
     let width = header.split(',').count();
     let mut rows = Vec::new();
-    for (name, text) in &files {
+    let newest = files.len() - 1;
+    for (i, (name, text)) in files.iter().enumerate() {
         assert!(text.starts_with(&format!("{header}\n")), "{name} does not start with its header");
-        assert!(text.ends_with('\n'), "{name} ends in a torn line");
+        let text = if live && i == newest {
+            &text[..text.rfind('\n').map_or(0, |k| k + 1)]
+        } else {
+            assert!(text.ends_with('\n'), "{name} ends in a torn line");
+            text.as_str()
+        };
         for (k, line) in text.lines().enumerate().skip(1) {
             let f: Vec<String> = line.split(',').map(str::to_owned).collect();
             assert_eq!(f.len(), width, "{name} line {}: {line:?}", k + 1);
@@ -117,10 +128,16 @@ fn csv_rows(dir: &Path, stem: &str) -> Vec<Vec<String>> {
     rows
 }
 
-/// The diagnosis log's (seq, r_ohm, class, state) rows, all files in order;
+/// [`csv_rows_of`] once the writers have stopped: every line must be whole.
+fn csv_rows(dir: &Path, stem: &str) -> Vec<Vec<String>> {
+    csv_rows_of(dir, stem, false)
+}
+
+/// The diagnosis log's (seq, r_ohm, class, state) rows, all files in order,
+/// read while it is written;
 /// `heartbeats`: also the stale rows made without an estimate (sample_ns 0).
 fn rows_of(dir: &Path, heartbeats: bool) -> Vec<Row> {
-    csv_rows(dir, "diagnosis")
+    csv_rows_of(dir, "diagnosis", true)
         .into_iter()
         .filter(|f| heartbeats || f[f.len() - 2] != "0")
         .map(|f| {
@@ -404,6 +421,7 @@ fn every_kind_of_restart_resumes_warm() {
         check(&format!("kill -9 {kind}"), &before, &after);
     }
     assert!(stop(&mut run, libc::SIGINT).success());
+    assert!(!csv_rows(&state, "diagnosis").is_empty(), "whole lines after every kind of stop");
     let est_log = std::fs::read_to_string(state.join("estimator.log")).unwrap();
     assert!(est_log.matches("warm start: resumed from checkpoint").count() >= 4, "{est_log}");
     let cls_log = std::fs::read_to_string(state.join("classifier.log")).unwrap();
