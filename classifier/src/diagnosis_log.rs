@@ -28,7 +28,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use shared::{Diagnosis, DiagnosisState, LogStats, LogThread, RotatingLog, StorageConfig};
+use shared::{Diagnosis, LogStats, LogThread, RotatingLog, StorageConfig};
 
 use crate::error::LogError;
 use crate::fmt::{class_label, push_prob, push_r2};
@@ -170,15 +170,10 @@ fn nearest(d: &Diagnosis, n: usize) -> usize {
     best
 }
 
-/// The state column's values, for readers of the log.
-pub fn parse_state(s: &str) -> Option<DiagnosisState> {
-    DiagnosisState::parse(s)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared::{CLASS_NONE, CLASS_UNKNOWN, Stamps};
+    use shared::{CLASS_NONE, CLASS_UNKNOWN, DiagnosisState, Stamps};
 
     fn diagnosis(seq: u64, reported: i32) -> Diagnosis {
         let state = match reported {

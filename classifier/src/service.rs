@@ -116,7 +116,7 @@ impl Core<'_> {
             match state {
                 DiagnosisState::Stale => warn!(
                     "diagnosis stale: no updated estimate for {} ms (motor stopped, no excitation, or the line down)",
-                    self.stale_after_ms()
+                    self.stale_after_ms
                 ),
                 _ if self.last_state == DiagnosisState::Stale => {
                     info!(
@@ -184,10 +184,6 @@ impl Core<'_> {
                 .record_link(&l, shared::monotonic_ns());
         }
         Ok(())
-    }
-
-    fn stale_after_ms(&self) -> u64 {
-        self.stale_after_ms
     }
 
     /// Once a second: every [`STATS_EVERY_S`], gap warnings and statistics.

@@ -51,7 +51,8 @@ pub fn lock_path(instance: &str, process: &str) -> PathBuf {
 /// A held lock; released (and its file removed) when dropped.
 #[derive(Debug)]
 pub struct InstanceLock {
-    file: File,
+    /// Held, never read: the flock lives as long as this descriptor.
+    _file: File,
     path: PathBuf,
 }
 
@@ -98,7 +99,7 @@ impl InstanceLock {
             file.set_len(0).map_err(|e| io("write it", e))?;
             file.rewind().map_err(|e| io("write it", e))?;
             write!(file, "{process} pid {}", std::process::id()).map_err(|e| io("write it", e))?;
-            return Ok(Self { file, path });
+            return Ok(Self { _file: file, path });
         }
     }
 
@@ -120,8 +121,8 @@ impl Drop for InstanceLock {
     fn drop(&mut self) {
         // Remove while still holding it: a process that opened the old file
         // meanwhile sees it gone after its flock and retries (see acquire).
+        // (The file itself closes, and the lock goes, right after.)
         let _ = std::fs::remove_file(&self.path);
-        let _ = &self.file;
     }
 }
 
