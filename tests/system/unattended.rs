@@ -192,40 +192,18 @@ fn a_second_owner_is_refused_and_other_instances_run_side_by_side() {
         (seen[0] > 20 && seen[1] > 20).then_some(())
     });
 
-    // A second launcher of instance a: refused, one line naming it and the owner.
-    let (ok, err) = run_to_end(
-        "fdi",
-        &[
-            "run",
-            "--screen",
-            "off",
-            "--instance",
-            &a,
-            "--port",
-            la.to_str().unwrap(),
-            "--state-dir",
-            dir.join("state-a").to_str().unwrap(),
-        ],
-    );
-    assert!(!ok);
-    let line = err.lines().find(|l| l.starts_with("fdi:")).unwrap_or_default().to_owned();
-    assert!(line.contains(&format!("instance {a} is already running")), "{err}");
-    assert!(line.contains("fdi pid"), "{err}");
-    let (ok, err) = run_to_end(
-        "fdi",
-        &[
-            "run",
-            "--screen",
-            "off",
-            "--instance",
-            &a,
-            "--port",
-            la.to_str().unwrap(),
-            "--state-dir",
-            dir.join("elsewhere").to_str().unwrap(),
-        ],
-    );
-    assert!(!ok && err.contains("already running"), "another state dir is no way around it: {err}");
+    // A second launcher of instance a: refused, one line naming it and the
+    // owner; another state directory is no way around it.
+    for state in ["state-a", "elsewhere"] {
+        let state = dir.join(state);
+        let args = ["run", "--screen", "off", "--instance", &a, "--port", la.to_str().unwrap()];
+        let state_args = ["--state-dir", state.to_str().unwrap()];
+        let (ok, err) = run_to_end("fdi", &[&args[..], &state_args[..]].concat());
+        assert!(!ok, "a second fdi run with {} ran", state.display());
+        let line = err.lines().find(|l| l.starts_with("fdi:")).unwrap_or_default().to_owned();
+        assert!(line.contains(&format!("instance {a} is already running")), "{err}");
+        assert!(line.contains("fdi pid"), "{err}");
+    }
     // A second process of each kind, by hand: refused the same way, before it publishes.
     for (kind, args) in [
         ("estimator", vec!["--instance", a.as_str(), "--state-dir", "/tmp"]),
