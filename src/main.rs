@@ -120,7 +120,7 @@ fn options(
 ) -> anyhow::Result<RunOptions> {
     let instance = c.instance.unwrap_or(default_instance);
     shared::ipc::validate_instance(&instance)?;
-    let file = shared::config::load_optional(c.config.as_deref())?;
+    let file = shared::config::load_for(&instance, c.config.as_deref())?;
     let storage = file.storage()?;
     let period_ms = file.period_ms()?;
     let state_dir = if matches!(source, Source::Port(_)) {

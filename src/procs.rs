@@ -124,6 +124,11 @@ fn spawn(
 ) -> anyhow::Result<Child> {
     let mut cmd = Command::new(bin);
     cmd.args(args).stdin(Stdio::null()).stderr(Stdio::piped());
+    // The launcher is the children's supervisor: a systemd socket or
+    // watchdog meant for it must not reach them.
+    for var in ["NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"] {
+        cmd.env_remove(var);
+    }
     match out {
         Stdout::Inherit => {
             cmd.stdin(Stdio::inherit()).stdout(Stdio::inherit());

@@ -19,7 +19,8 @@ struct Args {
     /// Serial device (or a board-sim --link path). Overrides `[link]` port.
     #[arg(long)]
     port: Option<String>,
-    /// Config file (TOML): tables `[link]` and `[scaling]`.
+    /// Config file (TOML): tables `[link]` and `[scaling]`, read over
+    /// /etc/fdi/fdi.toml and /etc/fdi/INSTANCE.toml (later wins).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Instance name: services fdi/INSTANCE/….
@@ -63,7 +64,7 @@ fn main() {
 fn real_main() -> anyhow::Result<()> {
     let args = Args::parse();
     shared::ipc::validate_instance(&args.instance)?;
-    let file = shared::config::load_optional(args.config.as_deref())?;
+    let file = shared::config::load_for(&args.instance, args.config.as_deref())?;
     let mut link: LinkConfig = file.table("link")?;
     let scaling: Scaling = file.table("scaling")?;
     scaling.validate()?;

@@ -24,12 +24,20 @@ pub trait Transport: Send {
     fn try_clone_box(&self) -> io::Result<Box<dyn Transport>>;
 }
 
-/// Waits until `fd` is readable or `timeout` passes (poll(2)); true if readable.
+/// Waits until `fd` is readable or `timeout` passes; true if readable.
+///
+/// ppoll(2) with the timeout in nanoseconds: poll(2)'s whole milliseconds
+/// would round a wait of 0.9 ms down to a poll that returns at once, and
+/// the caller would spin until its deadline.
 pub fn wait_readable(fd: &impl AsRawFd, timeout: Duration) -> io::Result<bool> {
     let mut pfd = libc::pollfd { fd: fd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
-    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
-    // SAFETY: one valid pollfd for the duration of the call.
-    let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd and one timespec for the duration of the
+    // call; a null signal mask leaves the thread's mask as it is.
+    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
     match rc {
         -1 => Err(io::Error::last_os_error()),
         0 => Ok(false),

@@ -169,9 +169,12 @@ fn real_main(cli: Cli) -> Result<()> {
 }
 
 fn serve(args: RunArgs) -> Result<()> {
-    let file = shared::config::load_optional(args.config.as_deref())?;
+    shared::ipc::validate_instance(&args.instance)?;
+    let file = shared::config::load_for(&args.instance, args.config.as_deref())?;
     let table: ClassifierConfig = file.table("classifier")?;
-    let config_dir = args.config.as_deref().and_then(|p| p.parent()).map(|p| p.to_owned());
+    table.realtime.validate("classifier.realtime")?;
+    // A relative model or log path is relative to the last file read.
+    let config_dir = file.files().last().and_then(|p| p.parent()).map(|p| p.to_owned());
     let overrides = Overrides {
         model: args.model,
         log: args.log,
@@ -180,7 +183,6 @@ fn serve(args: RunArgs) -> Result<()> {
         hold: args.hold,
         unknown_probability: args.unknown_p,
     };
-    shared::ipc::validate_instance(&args.instance)?;
     let storage = file.storage()?;
     let period_ms = file.period_ms()?;
     let state_dir = shared::state::resolve(&args.instance, args.state_dir.as_deref())?;

@@ -252,9 +252,6 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     // One classifier per instance, before anything is published.
     let _lock = InstanceLock::acquire(instance, "classifier")?;
     shared::shutdown::install().map_err(RunError::Signals)?;
-    for w in settings.realtime.apply() {
-        warn!("{w}");
-    }
     let model = &settings.model;
     let node = shared::ipc::node("classifier")?;
     let estimates = Inlet::<Estimate>::open(&node, instance, Topic::Estimates)?;
@@ -333,6 +330,13 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
         Some(o) => Some(ScreenThread::spawn(o, monitor.clone(), ring).map_err(RunError::Terminal)?),
         None => None,
     };
+    // Last, from this thread: the screen and log threads are already
+    // running and keep normal priority on any core.
+    for w in settings.realtime.apply() {
+        warn!("{w}");
+    }
+    let mut watchdog = shared::supervisor::Watchdog::from_env();
+    shared::supervisor::ready(&format!("fdi/{instance}/estimates → fdi/{instance}/diagnosis"));
     info!(
         "classifier {instance}: model {} ({} classes on {}), unknown past r² {:.3}, hold {} estimates; fdi/{instance}/estimates → fdi/{instance}/diagnosis ({:?})",
         model.name(),
@@ -345,6 +349,7 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
 
     let mut fatal: Option<RunError> = None;
     while !shared::shutdown::requested() {
+        watchdog.tick(shared::monotonic_ns());
         if more {
             // a burst left estimates waiting: take them before blocking again
             match core.take_estimates(&estimates) {
@@ -400,12 +405,14 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
             (None, Ok(_)) => None,
         };
         if let Some(e) = failed {
+            shared::supervisor::stopping();
             if let Some(s) = screen {
                 s.stop(Duration::from_secs(2));
             }
             return Err(e);
         }
     }
+    shared::supervisor::stopping();
     if let Some(s) = screen {
         s.stop(Duration::from_secs(2));
     }

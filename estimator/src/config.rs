@@ -18,7 +18,7 @@
 //! pwm_min = 0.05
 //! period_ms = 20
 //! deadline_tolerance_ms = 10   # a frame later than period + this is a miss
-//! # checkpoint = "/var/lib/fdi/motor0/estimator.ckpt"   # default: estimator.ckpt in the state directory
+//! # checkpoint = "estimator.ckpt"   # relative to the state directory; default: estimator.ckpt there
 //! checkpoint_interval_ms = 5000
 //!
 //! [estimator.realtime]
@@ -168,6 +168,10 @@ impl Config {
         self.rls().validate()?;
         self.model().validate()?;
         self.timing()?;
+        self.estimator
+            .realtime
+            .validate("estimator.realtime")
+            .map_err(|e| SettingsError::Realtime(e.to_string()))?;
         Ok(())
     }
 }

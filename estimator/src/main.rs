@@ -16,7 +16,9 @@ struct Cli {
     /// Instance name: services fdi/INSTANCE/….
     #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     instance: String,
-    /// Config file (TOML): tables `[estimator]`, `[estimator.realtime]`, `[motor]`.
+    /// Config file (TOML): tables `[estimator]`, `[estimator.realtime]`,
+    /// `[motor]`, read over /etc/fdi/fdi.toml and /etc/fdi/INSTANCE.toml
+    /// (later wins).
     #[arg(long, global = true)]
     config: Option<PathBuf>,
     /// Publish with back-pressure (nothing lost; for fast-mode test runs).
@@ -51,13 +53,16 @@ enum Command {
     },
 }
 
-fn load_config(path: Option<&std::path::Path>) -> anyhow::Result<estimator::Config> {
-    let file = shared::config::load_optional(path)?;
+fn load_config(
+    instance: &str,
+    path: Option<&std::path::Path>,
+) -> anyhow::Result<estimator::Config> {
+    let file = shared::config::load_for(instance, path)?;
     Ok(estimator::Config::from_file(&file)?)
 }
 
 fn real_main(cli: Cli) -> anyhow::Result<()> {
-    let config = load_config(cli.config.as_deref())?;
+    let config = load_config(&cli.instance, cli.config.as_deref())?;
     match cli.command {
         Some(Command::Replay { input, output }) => {
             config.validate()?;
@@ -87,13 +92,20 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             if cli.lossless {
                 opts.delivery = Delivery::Lossless;
             }
-            if let Some(path) = cli.checkpoint {
-                opts.checkpoint = Some(path);
-            }
-            if opts.checkpoint.is_none() {
-                let dir = shared::state::resolve(&opts.instance, cli.state_dir.as_deref())?;
-                opts.checkpoint = Some(dir.join("estimator.ckpt"));
-            }
+            // A path on the command line is the caller's (relative to the
+            // working directory); one in the config file, or the default,
+            // lives in the state directory, so the unit's working
+            // directory `/` plays no part.
+            opts.checkpoint = match cli.checkpoint {
+                Some(path) => Some(std::path::absolute(&path)?),
+                None => {
+                    let dir = shared::state::resolve(&opts.instance, cli.state_dir.as_deref())?;
+                    Some(match opts.checkpoint.take() {
+                        Some(p) => dir.join(p),
+                        None => dir.join("estimator.ckpt"),
+                    })
+                }
+            };
             if let Some(ms) = cli.checkpoint_interval_ms {
                 opts.checkpoint_interval = Duration::from_millis(ms);
             }

@@ -41,6 +41,9 @@ pub enum SettingsError {
     /// A period or interval of zero.
     #[error("[estimator] {0} must be at least 1 ms")]
     Duration(&'static str),
+    /// A realtime wish no machine can grant.
+    #[error("{0}")]
+    Realtime(String),
 }
 
 impl ModelSettings {

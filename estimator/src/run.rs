@@ -244,7 +244,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .map_err(|source| RunError::Setup { what: "install the SIGINT/SIGTERM handler", source })?;
     install_reset_signal()
         .map_err(|source| RunError::Setup { what: "install the SIGUSR1 handler", source })?;
-    apply_realtime(&opts.config.estimator.realtime);
 
     if let Some(path) = &opts.checkpoint {
         let dir = match path.parent() {
@@ -279,6 +278,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .attach_deadline(inlet.listener(), deadline)
         .map_err(|e| waitset_err("attach the frame listener", e))?;
 
+    // Last, from this thread: the checkpoint thread is already running and
+    // keeps normal priority; the ports and segments are mapped.
+    apply_realtime(&opts.config.estimator.realtime);
+    let mut watchdog = shared::supervisor::Watchdog::from_env();
+    shared::supervisor::ready(&format!("{} → {}", inlet.name(), outlet.name()));
     tracing::info!(
         instance = %opts.instance,
         frames = inlet.name(),
@@ -320,6 +324,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             }
         }
         backlog = false;
+        watchdog.tick(shared::monotonic_ns());
         if RESET_REQUESTED.swap(false, Ordering::SeqCst) {
             estimator.reset_covariance();
             tracing::info!("SIGUSR1: P reset to P0");
@@ -431,6 +436,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     }
 
     drop(guard);
+    shared::supervisor::stopping();
     let counters = *estimator.counters();
     let signal = shared::shutdown::signal();
     tracing::info!(

@@ -135,13 +135,61 @@ impl std::error::Error for IpcError {}
 
 fn err(what: &str, name: &str, e: impl fmt::Debug) -> IpcError {
     IpcError::new(format!(
-        "iceoryx2: {what} '{name}' failed ({e:?}); check /dev/shm and /tmp/iceoryx2 are writable and that every process runs the same build"
+        "iceoryx2: {what} '{name}' failed ({e:?}); check that {} and /dev/shm are writable for this user (fdi check) and that every process runs the same build",
+        root().display()
     ))
 }
 
-/// A node named `name` with iceoryx2's built-in defaults (no config file is
-/// looked up, so none is warned about) and iceoryx2's own signal handling
-/// off: [`crate::shutdown`] handles SIGINT / SIGTERM.
+/// iceoryx2's root directory for every FDI process: `/dev/shm/fdi.iceoryx2/`
+/// (iceoryx2's own default is `/tmp/iceoryx2/`).
+///
+/// Why not `/tmp`: a systemd unit with `PrivateTmp=yes` has a `/tmp` of its
+/// own, so the three units of an instance would never meet there, and
+/// systemd-tmpfiles deletes files in `/tmp` untouched for 10 days, which
+/// would take the service files of an instance that has run for months.
+/// `/dev/shm` is one tmpfs for every process on the machine, writable under
+/// `ProtectSystem=strict`, never aged, and where iceoryx2 keeps its
+/// segments anyway.
+pub const DEFAULT_ROOT: &str = "/dev/shm/fdi.iceoryx2/";
+
+/// The environment variable that moves the root (tests, unusual set-ups):
+/// an absolute directory. Every process of an instance must see the same.
+pub const ROOT_ENV: &str = "FDI_IPC_ROOT";
+
+/// The root in use: `$FDI_IPC_ROOT` if set (with a trailing `/`), else [`DEFAULT_ROOT`].
+pub fn root() -> std::path::PathBuf {
+    match std::env::var_os(ROOT_ENV).filter(|v| !v.is_empty()) {
+        Some(v) => {
+            let mut s = v.to_string_lossy().into_owned();
+            if !s.ends_with('/') {
+                s.push('/');
+            }
+            s.into()
+        }
+        None => DEFAULT_ROOT.into(),
+    }
+}
+
+/// iceoryx2's built-in defaults with the root moved to [`root`].
+pub fn config() -> Result<Config, IpcError> {
+    let root = root();
+    let text = root.to_string_lossy();
+    if !root.is_absolute() {
+        return Err(IpcError::new(format!(
+            "{ROOT_ENV}={text} is not an absolute directory; unset it or give one"
+        )));
+    }
+    let path = iceoryx2::prelude::Path::new(text.as_bytes())
+        .map_err(|e| IpcError::new(format!("{ROOT_ENV}={text} is not a usable path ({e:?})")))?;
+    let mut config = Config::default();
+    config.global.set_root_path(&path);
+    Ok(config)
+}
+
+/// A node named `name` with iceoryx2's built-in defaults but the root of
+/// [`root`] (no config file is looked up, so none is warned about) and
+/// iceoryx2's own signal handling off: [`crate::shutdown`] handles SIGINT /
+/// SIGTERM.
 ///
 /// iceoryx2's own log is set to errors only (it warns about a missing
 /// config file on some paths that ignore the config given here);
@@ -151,7 +199,7 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
     let node_name: NodeName = name.try_into().map_err(|e| err("node name", name, e))?;
     NodeBuilder::new()
         .name(&node_name)
-        .config(&Config::default())
+        .config(&config()?)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| err("create node", name, e))

@@ -19,6 +19,7 @@
 //! - [`lock`]: one owner per instance and process kind ([`InstanceLock`]).
 //! - [`storage`]: rotating whole-line logs under a disk budget that a full
 //!   disk pauses but never stops ([`RotatingLog`], [`LogThread`]).
+//! - [`supervisor`]: `READY=1` and the watchdog pings for systemd ([`supervisor::Watchdog`]).
 #![warn(missing_docs)]
 
 pub mod clock;
@@ -32,6 +33,7 @@ pub mod scaling;
 pub mod shutdown;
 pub mod state;
 pub mod storage;
+pub mod supervisor;
 
 pub use clock::{monotonic_ns, sleep_until_ns};
 pub use config::{ConfigError, ConfigFile};

@@ -67,6 +67,9 @@ impl LinkConfig {
         if self.rerequest_after_misses == 0 {
             return Err(LinkConfigError("rerequest_after_misses must be at least 1".into()));
         }
+        self.realtime
+            .validate("link.realtime")
+            .map_err(|e| LinkConfigError(format!("realtime: {}", e.message)))?;
         if self.reopen_backoff_min_ms == 0
             || self.reopen_backoff_max_ms < self.reopen_backoff_min_ms
         {

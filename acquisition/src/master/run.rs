@@ -109,9 +109,6 @@ fn open(cfg: &AcqConfig) -> Result<Line, PortOpenError> {
 pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
     // One acquisition per instance, before the port or a service is touched.
     let _lock = shared::InstanceLock::acquire(&cfg.instance, "acquisition")?;
-    for w in cfg.link.realtime.apply() {
-        tracing::warn!("{w}");
-    }
     let node = shared::ipc::node("acquisition")?;
     let delivery = if cfg.lossless { Delivery::Lossless } else { Delivery::RealTime };
     let frames_out = Outlet::<Frame>::open(&node, &cfg.instance, Topic::Frames, delivery)?;
@@ -158,12 +155,20 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
     let mut send_request = true;
     let mut deadline_ns = u64::MAX;
     let mut next_health_ns = monotonic_ns() + 1_000_000_000;
+    // Last, from this thread: the recorder's thread is already running and
+    // keeps normal priority; the ports and segments are mapped.
+    for w in cfg.link.realtime.apply() {
+        tracing::warn!("{w}");
+    }
+    let mut watchdog = shared::supervisor::Watchdog::from_env();
+    shared::supervisor::ready(&format!("reading {} for fdi/{}", cfg.port, cfg.instance));
     tracing::info!(port = %cfg.port, instance = %cfg.instance, period_ms, lossless = cfg.lossless, "acquisition started");
 
     // The loop's errors end it, but never skip the token return below.
     let mut frame_loop = || -> Result<(), AcqError> {
         while !shutdown::requested() {
             let now = monotonic_ns();
+            watchdog.tick(now);
             match line.as_mut() {
                 None => {
                     if now >= next_open_ns {
@@ -286,6 +291,7 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
         Ok(())
     };
     let result = frame_loop();
+    shared::supervisor::stopping();
     if let Some(l) = line.as_mut() {
         let _ = l.port.write_all(&Command::token_return(period_ms).encode());
     }
