@@ -10,10 +10,12 @@
 //! - [`system::run`] starts every process of one instance, watches the
 //!   frames, diagnoses and truth, stops everything cleanly, and writes the
 //!   summary ([`report`]) and the latency histograms ([`latency`]).
+//! - [`check`] tells an installer what an instance still lacks (`fdi check`).
 //! - [`procs`] finds, starts and stops the process binaries.
 //! - [`plots`] draws the run as PNG (the paper's Fig. 8 and 9, and the latency).
 #![warn(missing_docs)]
 
+pub mod check;
 pub mod hlog;
 pub mod latency;
 pub mod plots;

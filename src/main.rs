@@ -1,4 +1,4 @@
-//! `fdi demo`, `fdi run`, `fdi bench latency`: see README.md.
+//! `fdi demo`, `fdi run`, `fdi check`, `fdi bench latency`: see README.md.
 
 use std::path::PathBuf;
 
@@ -52,6 +52,30 @@ enum Cmd {
         lossless: bool,
         #[command(flatten)]
         common: Common,
+    },
+    /// Check that an instance has everything it needs (port, permissions,
+    /// low latency, real-time limits, state directory, shared memory,
+    /// model): one line each; exit 0 only when nothing is missing.
+    Check {
+        /// The instance (reads /etc/fdi/fdi.toml and /etc/fdi/INSTANCE.toml).
+        #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
+        instance: String,
+        /// A config file on top of the installed ones.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The serial port, if not `[link] port`.
+        #[arg(long)]
+        port: Option<String>,
+        /// The account to check for. Default: the units' User= (fdi) when
+        /// they are installed, else the caller.
+        #[arg(long)]
+        user: Option<String>,
+        /// Where the units are. Default: /lib/systemd/system when they are there.
+        #[arg(long)]
+        units_dir: Option<PathBuf>,
+        /// The state directory, if not the default.
+        #[arg(long)]
+        state_dir: Option<PathBuf>,
     },
     /// Benchmarks.
     Bench {
@@ -202,6 +226,20 @@ fn real_main() -> anyhow::Result<()> {
             opts.supervise = true;
             let r = run(&opts)?;
             print!("{}", r.summary);
+        }
+        Cmd::Check { instance, config, port, user, units_dir, state_dir } => {
+            let opts =
+                fdi::check::CheckOptions { instance, config, port, user, units_dir, state_dir };
+            let findings = fdi::check::check(&opts);
+            for f in &findings {
+                println!("{f}");
+            }
+            let failed = findings.iter().filter(|f| f.verdict == fdi::check::Verdict::Fail).count();
+            if failed > 0 {
+                println!("{failed} missing; fix the FAIL lines above and run fdi check again");
+                std::process::exit(1);
+            }
+            println!("instance {}: ready to run", opts.instance);
         }
         Cmd::Bench { what: Bench::Latency { duration, scenario, common } } => {
             anyhow::ensure!(

@@ -141,6 +141,11 @@ impl SerialTransport {
     pub fn set_low_latency(&self) -> io::Result<()> {
         set_low_latency(self.port.as_raw_fd())
     }
+
+    /// Whether the driver passes bytes on at once ([`low_latency_state`]).
+    pub fn low_latency(&self) -> io::Result<bool> {
+        low_latency_state(self.port.as_raw_fd())
+    }
 }
 
 /// `struct serial_struct` of `<linux/serial.h>`.
@@ -168,6 +173,18 @@ struct SerialStruct {
 }
 
 const ASYNC_LOW_LATENCY: libc::c_int = 1 << 13;
+
+/// Whether the driver of `fd` passes bytes on at once (ASYNC_LOW_LATENCY
+/// set). `ENOTTY` for a line that is no UART (a pseudo-terminal).
+pub fn low_latency_state(fd: i32) -> io::Result<bool> {
+    let mut ss = SerialStruct::default();
+    // SAFETY: TIOCGSERIAL writes one serial_struct, whose layout above is the
+    // kernel's, into `ss`, which outlives the call.
+    if unsafe { libc::ioctl(fd, libc::TIOCGSERIAL, &mut ss) } != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(ss.flags & ASYNC_LOW_LATENCY != 0)
+}
 
 fn set_low_latency(fd: i32) -> io::Result<()> {
     let mut ss = SerialStruct::default();

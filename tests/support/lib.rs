@@ -100,6 +100,10 @@ impl Proc {
     pub fn spawn_keeping_stderr(name: &str, mut cmd: Command) -> Self {
         cmd.stdin(Stdio::null()).stdout(Stdio::piped());
         cmd.env("STATE_DIRECTORY", state_root());
+        // The machine's /etc/fdi is not the test's (unless a test sets its own).
+        if !cmd.get_envs().any(|(k, _)| k == "FDI_CONFIG_DIR") {
+            cmd.env("FDI_CONFIG_DIR", std::env::temp_dir().join("fdi-test-no-etc"));
+        }
         // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
         unsafe {
             cmd.pre_exec(|| {
@@ -188,6 +192,23 @@ pub fn acquisition(port: &Path, instance: &str, extra: &[&str]) -> Proc {
     cmd.env("RUST_LOG", std::env::var("FDI_TEST_LOG").unwrap_or_else(|_| "warn".into()));
     cmd.arg("--port").arg(port).args(["--instance", instance]).args(extra);
     Proc::spawn("acquisition", cmd)
+}
+
+/// The repository's root (the tests crate's parent).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_owned()
+}
+
+/// Makes sure the distribution's packages `pkgs` are installed
+/// (`tools/need.sh`, apt-get as root), so a test on a fresh machine has
+/// the tools it runs.
+pub fn need(pkgs: &[&str]) {
+    let st = Command::new("bash")
+        .arg(repo_root().join("tools/need.sh"))
+        .args(pkgs)
+        .status()
+        .expect("running tools/need.sh");
+    assert!(st.success(), "tools/need.sh {} failed", pkgs.join(" "));
 }
 
 /// One row of the launcher's `timeline.csv`.

@@ -4,6 +4,7 @@
 
 mod acquisition;
 mod board_sim;
+mod install;
 mod pipeline;
 mod resilience;
 mod unattended;

@@ -1,0 +1,777 @@
+//! `fdi check`: before an instance runs, everything it needs, one line
+//! each, with what to do when a piece is missing.
+//!
+//! The checks are made for the account the instance will run as: the
+//! `User=` of the installed units (`fdi`) when they are installed, else the
+//! user running `fdi check` (who would use `fdi run`). Access is judged
+//! from the owner, group and mode bits for that account; when it is the
+//! caller's own account, the real operation is tried too (a read-only
+//! mount, a full disk). Real-time limits are those the units set
+//! (`LimitRTPRIO=`, `LimitMEMLOCK=`, with drop-ins) or, without units, the
+//! caller's own.
+
+use std::ffi::CString;
+use std::os::unix::fs::MetadataExt;
+use std::path::{Path, PathBuf};
+
+use shared::realtime::{Limits, Realtime};
+
+/// How one check came out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Present and usable.
+    Ok,
+    /// Worth knowing; a run does not need it.
+    Note,
+    /// Missing or unusable: a run would fail or miss its deadlines.
+    Fail,
+}
+
+/// One line of the report.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Finding {
+    /// The outcome.
+    pub verdict: Verdict,
+    /// What was checked and, when missing, what to do.
+    pub line: String,
+}
+
+impl std::fmt::Display for Finding {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let tag = match self.verdict {
+            Verdict::Ok => "ok  ",
+            Verdict::Note => "note",
+            Verdict::Fail => "FAIL",
+        };
+        write!(f, "{tag}  {}", self.line)
+    }
+}
+
+/// What `fdi check` is asked.
+#[derive(Debug, Clone, Default)]
+pub struct CheckOptions {
+    /// The instance.
+    pub instance: String,
+    /// `--config FILE` on top of the installed files.
+    pub config: Option<PathBuf>,
+    /// A port other than `[link] port`.
+    pub port: Option<String>,
+    /// The account to check for; see the module docs for the default.
+    pub user: Option<String>,
+    /// Where the units are; by default `/lib/systemd/system` when they are there.
+    pub units_dir: Option<PathBuf>,
+    /// The state directory, if not the default.
+    pub state_dir: Option<PathBuf>,
+}
+
+/// The account a check is made for.
+#[derive(Debug, Clone)]
+struct Account {
+    name: String,
+    uid: u32,
+    gid: u32,
+    groups: Vec<u32>,
+}
+
+impl Account {
+    fn named(name: &str) -> Result<Self, String> {
+        let user = nix::unistd::User::from_name(name)
+            .map_err(|e| format!("cannot look up user {name} ({e})"))?
+            .ok_or_else(|| {
+                format!(
+                    "user {name} does not exist; install the package (it creates fdi) or give --user"
+                )
+            })?;
+        let cname = CString::new(name).map_err(|_| format!("user name {name:?} has a NUL"))?;
+        let groups = nix::unistd::getgrouplist(&cname, user.gid)
+            .map(|g| g.into_iter().map(|g| g.as_raw()).collect())
+            .unwrap_or_else(|_| vec![user.gid.as_raw()]);
+        Ok(Self { name: name.to_owned(), uid: user.uid.as_raw(), gid: user.gid.as_raw(), groups })
+    }
+
+    fn current() -> Result<Self, String> {
+        let uid = nix::unistd::geteuid();
+        let name = nix::unistd::User::from_uid(uid)
+            .ok()
+            .flatten()
+            .map_or_else(|| uid.to_string(), |u| u.name);
+        Self::named(&name).or_else(|_| {
+            Ok(Self {
+                name,
+                uid: uid.as_raw(),
+                gid: nix::unistd::getegid().as_raw(),
+                groups: nix::unistd::getgroups()
+                    .map(|g| g.into_iter().map(|g| g.as_raw()).collect())
+                    .unwrap_or_default(),
+            })
+        })
+    }
+
+    fn is_caller(&self) -> bool {
+        self.uid == nix::unistd::geteuid().as_raw()
+    }
+
+    /// Whether the mode bits of `meta` grant `want` (r = 4, w = 2, x = 1, or'ed).
+    fn may(&self, meta: &std::fs::Metadata, want: u32) -> bool {
+        if self.uid == 0 {
+            return true;
+        }
+        let mode = meta.mode();
+        let bits = if meta.uid() == self.uid {
+            (mode >> 6) & 7
+        } else if self.gid == meta.gid() || self.groups.contains(&meta.gid()) {
+            (mode >> 3) & 7
+        } else {
+            mode & 7
+        };
+        bits & want == want
+    }
+}
+
+fn owner_text(meta: &std::fs::Metadata) -> String {
+    let user = nix::unistd::User::from_uid(meta.uid().into())
+        .ok()
+        .flatten()
+        .map_or_else(|| meta.uid().to_string(), |u| u.name);
+    let group = nix::unistd::Group::from_gid(meta.gid().into())
+        .ok()
+        .flatten()
+        .map_or_else(|| meta.gid().to_string(), |g| g.name);
+    format!("{user}:{group} {:04o}", meta.mode() & 0o7777)
+}
+
+/// The process units whose limits matter.
+const PROCESSES: [(&str, &str); 3] =
+    [("acquisition", "link"), ("estimator", "estimator"), ("classifier", "classifier")];
+
+/// `LimitRTPRIO=`, `LimitMEMLOCK=` and `User=` of one unit, with its drop-ins.
+#[derive(Debug, Clone, Default)]
+struct UnitSettings {
+    user: Option<String>,
+    rtprio: Option<u64>,
+    memlock: Option<u64>,
+}
+
+fn parse_limit(v: &str) -> Option<u64> {
+    let v = v.trim();
+    if v == "infinity" {
+        return Some(u64::MAX);
+    }
+    // A soft:hard pair: the soft one counts.
+    let v = v.split(':').next()?.trim();
+    let (num, mult) = match v.chars().last()? {
+        'K' => (&v[..v.len() - 1], 1u64 << 10),
+        'M' => (&v[..v.len() - 1], 1 << 20),
+        'G' => (&v[..v.len() - 1], 1 << 30),
+        'T' => (&v[..v.len() - 1], 1 << 40),
+        _ => (v, 1),
+    };
+    num.trim().parse::<u64>().ok().map(|n| n.saturating_mul(mult))
+}
+
+fn read_unit(settings: &mut UnitSettings, path: &Path) {
+    let Ok(text) = std::fs::read_to_string(path) else { return };
+    for line in text.lines().map(str::trim) {
+        if let Some(v) = line.strip_prefix("User=") {
+            settings.user = Some(v.trim().to_owned()).filter(|s| !s.is_empty());
+        } else if let Some(v) = line.strip_prefix("LimitRTPRIO=") {
+            settings.rtprio = parse_limit(v);
+        } else if let Some(v) = line.strip_prefix("LimitMEMLOCK=") {
+            settings.memlock = parse_limit(v);
+        }
+    }
+}
+
+/// The unit `fdi-<process>@.service` in `dir`, then its drop-ins in
+/// `/etc/systemd/system` (template, then instance), later wins.
+fn unit_settings(dir: &Path, process: &str, instance: &str) -> Option<UnitSettings> {
+    let file = dir.join(format!("fdi-{process}@.service"));
+    if !file.exists() {
+        return None;
+    }
+    let mut s = UnitSettings::default();
+    read_unit(&mut s, &file);
+    for d in [
+        format!("/etc/systemd/system/fdi-{process}@.service.d"),
+        format!("/etc/systemd/system/fdi-{process}@{instance}.service.d"),
+    ] {
+        let Ok(entries) = std::fs::read_dir(&d) else { continue };
+        let mut files: Vec<PathBuf> = entries
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|e| e == "conf"))
+            .collect();
+        files.sort();
+        for f in files {
+            read_unit(&mut s, &f);
+        }
+    }
+    Some(s)
+}
+
+/// What one FDI process maps when it runs: `VmSize` measured during `fdi
+/// bench latency` on the development machine was 77 MiB (acquisition), 78
+/// MiB (estimator) and 83 MiB (classifier); rounded up to 96 MiB. The
+/// memlock check's estimate when the instance is not running to be read.
+const TYPICAL_MAPPED: u64 = 96 << 20;
+
+fn running_pid(instance: &str, process: &str) -> Option<u32> {
+    let holder = shared::InstanceLock::holder(instance, process)?;
+    holder.split_whitespace().last()?.parse().ok()
+}
+
+fn vm_size(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb = status.lines().find_map(|l| l.strip_prefix("VmSize:"))?;
+    kb.trim().trim_end_matches("kB").trim().parse::<u64>().ok().map(|k| k * 1024)
+}
+
+/// The verdict for the adapter's buffering: `latency_timer` of an FTDI
+/// adapter in ms (from sysfs), and the driver's ASYNC_LOW_LATENCY flag
+/// (`Err(ENOTTY)` for a pseudo-terminal); `sets_it`: acquisition asks for
+/// the flag at open (`[link] low_latency`).
+pub fn latency_verdict(
+    port: &str,
+    latency_timer_ms: Option<u32>,
+    flag: Result<bool, i32>,
+    sets_it: bool,
+) -> Finding {
+    let fail = |line: String| Finding { verdict: Verdict::Fail, line };
+    let ok = |line: String| Finding { verdict: Verdict::Ok, line };
+    if let Some(ms) = latency_timer_ms
+        && ms > 1
+    {
+        return fail(format!(
+            "adapter of {port}: FTDI latency timer is {ms} ms, so frames wait up to {ms} ms in the adapter; install the package's udev rule (99-fdi-rs485.rules) and re-plug it, or write 1 to its latency_timer in sysfs"
+        ));
+    }
+    match flag {
+        Err(libc::ENOTTY) => ok(format!(
+            "adapter of {port}: no UART driver (a pseudo-terminal): nothing holds bytes back"
+        )),
+        Ok(true) => ok(format!("adapter of {port}: low-latency mode is on")),
+        Ok(false) if sets_it => ok(format!(
+            "adapter of {port}: low-latency mode is off now; acquisition turns it on when it opens the port ([link] low_latency = true)"
+        )),
+        Ok(false) => fail(format!(
+            "adapter of {port}: low-latency mode is off and [link] low_latency = false; set it to true (a USB adapter may hold bytes up to 16 ms)"
+        )),
+        Err(e) => Finding {
+            verdict: Verdict::Note,
+            line: format!(
+                "adapter of {port}: its low-latency mode cannot be read ({})",
+                std::io::Error::from_raw_os_error(e)
+            ),
+        },
+    }
+}
+
+/// Runs every check; the report is the findings in order.
+pub fn check(opts: &CheckOptions) -> Vec<Finding> {
+    let mut out = Vec::new();
+    let ok =
+        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Ok, line });
+    let fail =
+        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
+    let note =
+        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Note, line });
+    let instance = opts.instance.as_str();
+    if let Err(e) = shared::ipc::validate_instance(instance) {
+        fail(&mut out, e.to_string());
+        return out;
+    }
+
+    // The units, and from them the account and the limits.
+    let units_dir = opts.units_dir.clone().or_else(|| {
+        let d = PathBuf::from("/lib/systemd/system");
+        d.join("fdi-acquisition@.service").exists().then_some(d)
+    });
+    let units: Vec<(&str, &str, Option<UnitSettings>)> = PROCESSES
+        .iter()
+        .map(|&(p, t)| (p, t, units_dir.as_deref().and_then(|d| unit_settings(d, p, instance))))
+        .collect();
+    let account = match opts
+        .user
+        .clone()
+        .or_else(|| units.iter().find_map(|(_, _, u)| u.as_ref()?.user.clone()))
+    {
+        Some(name) => Account::named(&name),
+        None => Account::current(),
+    };
+    let account = match account {
+        Ok(a) => a,
+        Err(e) => {
+            fail(&mut out, e);
+            return out;
+        }
+    };
+    match &units_dir {
+        Some(d) => note(
+            &mut out,
+            format!("checking for user {} with the units in {}", account.name, d.display()),
+        ),
+        None => note(
+            &mut out,
+            format!("checking for user {} (no units installed: as fdi run would)", account.name),
+        ),
+    }
+
+    // Configuration.
+    let file = match shared::config::load_for(instance, opts.config.as_deref()) {
+        Ok(f) => f,
+        Err(e) => {
+            fail(&mut out, format!("{e}"));
+            return out;
+        }
+    };
+    let files: Vec<String> = file.files().map(|p| p.display().to_string()).collect();
+    if files.is_empty() {
+        note(
+            &mut out,
+            format!(
+                "configuration: no file (looked for {0}/fdi.toml and {0}/{instance}.toml): every setting at its default",
+                shared::config::config_dir().display()
+            ),
+        );
+    }
+    let link: Option<acquisition::master::LinkConfig> = match file.table("link") {
+        Ok(l) => match acquisition::master::LinkConfig::validate(&l) {
+            Ok(()) => Some(l),
+            Err(e) => {
+                fail(&mut out, format!("configuration: {e}"));
+                None
+            }
+        },
+        Err(e) => {
+            fail(&mut out, e.to_string());
+            None
+        }
+    };
+    let scaling = file
+        .table::<shared::Scaling>("scaling")
+        .map_err(|e| e.to_string())
+        .and_then(|s| s.validate().map_err(|e| e.to_string()));
+    let estimator = estimator::Config::from_file(&file)
+        .map_err(|e| e.to_string())
+        .and_then(|c| c.validate().map(|()| c).map_err(|e| e.to_string()));
+    let classifier: Result<classifier::ClassifierConfig, String> = file
+        .table("classifier")
+        .map_err(|e| e.to_string())
+        .and_then(|c: classifier::ClassifierConfig| {
+            c.realtime.validate("classifier.realtime").map(|()| c).map_err(|e| e.to_string())
+        });
+    let storage = file.storage();
+    let mut config_ok = link.is_some();
+    for r in [
+        scaling.err(),
+        estimator.as_ref().err().cloned(),
+        classifier.as_ref().err().cloned(),
+        storage.as_ref().err().map(|e| e.to_string()),
+    ]
+    .into_iter()
+    .flatten()
+    {
+        fail(&mut out, format!("configuration: {r}"));
+        config_ok = false;
+    }
+    if config_ok && !files.is_empty() {
+        ok(&mut out, format!("configuration: {} read and valid", files.join(", ")));
+    }
+
+    // The serial port.
+    let port = opts.port.clone().or_else(|| link.as_ref().and_then(|l| l.port.clone()));
+    match &port {
+        None => fail(
+            &mut out,
+            format!(
+                "serial port: none set; set port in [link] of {}/{instance}.toml to the adapter's /dev/serial/by-id/ name",
+                shared::config::config_dir().display()
+            ),
+        ),
+        Some(port) => check_port(&mut out, port, instance, &account, link.as_ref()),
+    }
+
+    // Real-time wishes against the limits the processes will have.
+    let online = shared::realtime::online_cpus();
+    let isolated = std::fs::read_to_string("/sys/devices/system/cpu/isolated")
+        .map(|t| shared::realtime::parse_cpu_list(&t))
+        .unwrap_or_default();
+    let rts: Vec<(&str, &str, Realtime, Option<UnitSettings>)> = units
+        .iter()
+        .filter_map(|(p, t, u)| {
+            let rt = match *t {
+                "link" => link.as_ref().map(|l| l.realtime),
+                "estimator" => estimator.as_ref().ok().map(|c| c.estimator.realtime),
+                _ => classifier.as_ref().ok().map(|c| c.realtime),
+            }?;
+            Some((*p, *t, rt, u.clone()))
+        })
+        .collect();
+    let mut any_rt = false;
+    for (process, table, rt, unit) in rts {
+        if !rt.is_requested() {
+            continue;
+        }
+        any_rt = true;
+        let limits = match &unit {
+            Some(u) => Limits {
+                rtprio: u.rtprio.unwrap_or(0),
+                memlock: u.memlock.unwrap_or(8 << 20),
+                cap_sys_nice: account.uid == 0,
+                cap_ipc_lock: account.uid == 0,
+            },
+            None if account.is_caller() => Limits::current(),
+            None => {
+                Limits { rtprio: 0, memlock: 8 << 20, cap_sys_nice: false, cap_ipc_lock: false }
+            }
+        };
+        let mapped = running_pid(instance, process).and_then(vm_size).unwrap_or(TYPICAL_MAPPED);
+        let refusals = rt.check(&limits, &online, mapped);
+        let whose = match &unit {
+            Some(_) => format!("fdi-{process}@.service"),
+            None if account.is_caller() => "this shell".into(),
+            None => "a login shell of that user".into(),
+        };
+        if refusals.is_empty() {
+            ok(&mut out, format!("[{table}.realtime]: allowed by the limits of {whose}"));
+        }
+        for r in refusals {
+            fail(&mut out, format!("[{table}.realtime] {r} (limits of {whose})"));
+        }
+        if let Some(cpu) = rt.cpu
+            && online.contains(&cpu)
+            && !isolated.contains(&cpu)
+        {
+            note(
+                &mut out,
+                format!(
+                    "[{table}.realtime] cpu = {cpu} is not isolated; other work shares it (isolcpus={cpu} on the kernel command line keeps it free)"
+                ),
+            );
+        }
+    }
+    if any_rt
+        && std::fs::read_to_string("/sys/kernel/realtime").map(|t| t.trim() == "1").unwrap_or(false)
+    {
+        ok(&mut out, "kernel: PREEMPT_RT".into());
+    } else if any_rt {
+        note(
+            &mut out,
+            "kernel: not PREEMPT_RT (linux-image-rt-amd64 gives bounded wake-up latency)".into(),
+        );
+    }
+
+    // State directory.
+    let state_dir = match &opts.state_dir {
+        Some(d) => Ok(std::path::absolute(d).unwrap_or_else(|_| d.clone())),
+        None if units_dir.is_some() => Ok(PathBuf::from("/var/lib/fdi").join(instance)),
+        None => shared::state::default_dir(instance).map_err(|e| e.to_string()),
+    };
+    match state_dir {
+        Err(e) => fail(&mut out, format!("state directory: {e}")),
+        Ok(dir) => check_dir(&mut out, "state directory", &dir, &account, units_dir.is_some()),
+    }
+
+    // Shared memory.
+    check_shm(&mut out, &account);
+
+    // The model.
+    if let Ok(c) = &classifier {
+        let source = match file.files().last().and_then(Path::parent) {
+            Some(d) if c.model != "paper" && Path::new(&c.model).is_relative() => {
+                d.join(&c.model).display().to_string()
+            }
+            _ => c.model.clone(),
+        };
+        match classifier::Model::open(&source) {
+            Ok(m) => ok(&mut out, format!("model {source}: loads ({} classes)", m.n_classes())),
+            Err(e) => fail(&mut out, format!("model: {e}")),
+        }
+    }
+
+    // The binaries.
+    match crate::procs::binaries_dir(&["acquisition", "estimator", "classifier"]) {
+        Ok(d) => {
+            ok(&mut out, format!("binaries: acquisition, estimator, classifier in {}", d.display()))
+        }
+        Err(e) => fail(&mut out, format!("binaries: {e}")),
+    }
+
+    // Is it running?
+    let running: Vec<String> = ["acquisition", "estimator", "classifier", "fdi"]
+        .iter()
+        .filter_map(|p| shared::InstanceLock::holder(instance, p))
+        .collect();
+    if !running.is_empty() {
+        note(&mut out, format!("instance {instance} is running: {}", running.join(", ")));
+    }
+    out
+}
+
+fn check_port(
+    out: &mut Vec<Finding>,
+    port: &str,
+    instance: &str,
+    account: &Account,
+    link: Option<&acquisition::master::LinkConfig>,
+) {
+    let fail =
+        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
+    let path = Path::new(port);
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(_) => {
+            fail(
+                out,
+                format!(
+                    "serial port {port} does not exist; plug in the adapter, or set [link] port to its name under /dev/serial/by-id/"
+                ),
+            );
+            return;
+        }
+    };
+    let real = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_owned());
+    if !port.starts_with("/dev/serial/by-id/") && real.to_string_lossy().contains("ttyUSB") {
+        out.push(Finding {
+            verdict: Verdict::Note,
+            line: format!(
+                "serial port {port}: a ttyUSB number can change at the next boot or re-plug; name it by /dev/serial/by-id/"
+            ),
+        });
+    }
+    if account.may(&meta, 6) {
+        out.push(Finding {
+            verdict: Verdict::Ok,
+            line: format!(
+                "serial port {port}: user {} may read and write it ({})",
+                account.name,
+                owner_text(&meta)
+            ),
+        });
+    } else {
+        let group = nix::unistd::Group::from_gid(meta.gid().into())
+            .ok()
+            .flatten()
+            .map_or_else(|| meta.gid().to_string(), |g| g.name);
+        let what_to_do = if meta.mode() & 0o060 == 0o060 && meta.gid() != 0 {
+            format!("add the user to group {group} (adduser {} {group})", account.name)
+        } else {
+            "install the package's udev rule (group dialout, mode 0660) and re-plug the adapter"
+                .to_owned()
+        };
+        fail(
+            out,
+            format!(
+                "serial port {port}: user {} may not read and write it ({}); {what_to_do}",
+                account.name,
+                owner_text(&meta),
+            ),
+        );
+    }
+    // Exclusive open: unless this instance's acquisition already holds it.
+    let baud = link.map_or(shared::BAUD, |l| l.baud);
+    if let Some(holder) = shared::InstanceLock::holder(instance, "acquisition") {
+        out.push(Finding {
+            verdict: Verdict::Ok,
+            line: format!("serial port {port}: in use by this instance ({holder})"),
+        });
+        return;
+    }
+    match acquisition::transport::SerialTransport::open(port, baud) {
+        Ok(t) => {
+            out.push(Finding {
+                verdict: Verdict::Ok,
+                line: format!("serial port {port}: opens exclusively at {baud} 8N1"),
+            });
+            let name =
+                real.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let timer =
+                std::fs::read_to_string(format!("/sys/class/tty/{name}/device/latency_timer"))
+                    .ok()
+                    .and_then(|t| t.trim().parse::<u32>().ok());
+            let flag = t.low_latency().map_err(|e| e.raw_os_error().unwrap_or(0));
+            out.push(latency_verdict(port, timer, flag, link.is_none_or(|l| l.low_latency)));
+        }
+        Err(e) => fail(out, format!("{e}")),
+    }
+}
+
+/// A directory the account must be able to create and write.
+fn check_dir(
+    out: &mut Vec<Finding>,
+    what: &str,
+    dir: &Path,
+    account: &Account,
+    systemd_makes_it: bool,
+) {
+    let fail =
+        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
+    // The directory, or the nearest parent that exists (it will be created).
+    let mut existing = dir.to_owned();
+    while !existing.exists() {
+        match existing.parent() {
+            Some(p) => existing = p.to_owned(),
+            None => break,
+        }
+    }
+    let shown = dir.display();
+    if existing != dir && systemd_makes_it && dir.starts_with("/var/lib/fdi") {
+        out.push(Finding {
+            verdict: Verdict::Ok,
+            line: format!(
+                "{what} {shown}: systemd creates /var/lib/fdi for the unit (StateDirectory=fdi)"
+            ),
+        });
+        return;
+    }
+    let Ok(meta) = std::fs::metadata(&existing) else {
+        fail(out, format!("{what} {shown}: cannot be reached; give a writable --state-dir"));
+        return;
+    };
+    if !meta.is_dir() {
+        fail(out, format!("{what} {shown}: {} is not a directory", existing.display()));
+        return;
+    }
+    if !account.may(&meta, 3) {
+        fail(
+            out,
+            format!(
+                "{what} {shown}: user {} may not write {} ({}); chown it to the user or give another --state-dir",
+                account.name,
+                existing.display(),
+                owner_text(&meta)
+            ),
+        );
+        return;
+    }
+    if account.is_caller() {
+        // The real thing: a read-only mount or a full disk shows here.
+        let probe = existing.join(format!(".fdi-check-{}", std::process::id()));
+        match std::fs::write(&probe, b"fdi check\n") {
+            Ok(()) => {
+                let _ = std::fs::remove_file(&probe);
+            }
+            Err(e) => {
+                fail(
+                    out,
+                    format!(
+                        "{what} {shown}: cannot write in {} ({e}); give a writable --state-dir",
+                        existing.display()
+                    ),
+                );
+                return;
+            }
+        }
+    }
+    let free = nix::sys::statvfs::statvfs(&existing)
+        .map(|s| s.blocks_available() * s.fragment_size())
+        .unwrap_or(0);
+    out.push(Finding {
+        verdict: Verdict::Ok,
+        line: format!("{what} {shown}: writable by {} ({} MiB free)", account.name, free >> 20),
+    });
+}
+
+fn check_shm(out: &mut Vec<Finding>, account: &Account) {
+    let fail =
+        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
+    let root = shared::ipc::root();
+    let shm = Path::new("/dev/shm");
+    match std::fs::metadata(shm) {
+        Ok(m) if m.is_dir() && account.may(&m, 3) => {}
+        Ok(m) => {
+            fail(
+                out,
+                format!(
+                    "shared memory: /dev/shm is not writable by {} ({})",
+                    account.name,
+                    owner_text(&m)
+                ),
+            );
+            return;
+        }
+        Err(e) => {
+            fail(out, format!("shared memory: /dev/shm is missing ({e}); mount a tmpfs there"));
+            return;
+        }
+    }
+    let mut existing = root.clone();
+    while !existing.exists() {
+        match existing.parent() {
+            Some(p) => existing = p.to_owned(),
+            None => break,
+        }
+    }
+    let usable = std::fs::metadata(&existing).is_ok_and(|m| m.is_dir() && account.may(&m, 3));
+    if !usable {
+        fail(
+            out,
+            format!(
+                "shared memory root {}: user {} may not create or write {}; chown -R {} it while no instance runs (the package's tmpfiles rule makes it so at boot)",
+                root.display(),
+                account.name,
+                existing.display(),
+                account.name
+            ),
+        );
+        return;
+    }
+    if account.is_caller()
+        && let Err(e) = shared::ipc::node("fdi-check")
+    {
+        fail(out, format!("shared memory root {}: {e}", root.display()));
+        return;
+    }
+    let free = nix::sys::statvfs::statvfs(shm)
+        .map(|s| s.blocks_available() * s.fragment_size())
+        .unwrap_or(0);
+    // An instance maps a few MiB of segments (its subscriber buffers).
+    if free < 64 << 20 {
+        fail(
+            out,
+            format!(
+                "shared memory: /dev/shm has {} MiB free; an instance needs some tens of MiB (enlarge the tmpfs)",
+                free >> 20
+            ),
+        );
+        return;
+    }
+    out.push(Finding {
+        verdict: Verdict::Ok,
+        line: format!(
+            "shared memory root {}: usable by {} (/dev/shm {} MiB free)",
+            root.display(),
+            account.name,
+            free >> 20
+        ),
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_ftdi_adapter_at_16_ms_fails_and_a_pty_passes() {
+        let v = latency_verdict("/dev/ttyUSB0", Some(16), Ok(false), true);
+        assert_eq!(v.verdict, Verdict::Fail);
+        assert!(v.line.contains("16 ms") && v.line.contains("udev rule"), "{}", v.line);
+        assert_eq!(latency_verdict("/dev/ttyUSB0", Some(1), Ok(true), true).verdict, Verdict::Ok);
+        assert_eq!(
+            latency_verdict("/dev/pts/3", None, Err(libc::ENOTTY), true).verdict,
+            Verdict::Ok
+        );
+        let v = latency_verdict("/dev/ttyS0", None, Ok(false), false);
+        assert_eq!(v.verdict, Verdict::Fail);
+        assert!(v.line.contains("low_latency = false"), "{}", v.line);
+        assert_eq!(latency_verdict("/dev/ttyS0", None, Ok(false), true).verdict, Verdict::Ok);
+    }
+
+    #[test]
+    fn unit_limits_parse_like_systemd() {
+        assert_eq!(parse_limit("infinity"), Some(u64::MAX));
+        assert_eq!(parse_limit("95"), Some(95));
+        assert_eq!(parse_limit("64M"), Some(64 << 20));
+        assert_eq!(parse_limit("8K:16K"), Some(8 << 10));
+    }
+}
