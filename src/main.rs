@@ -182,6 +182,7 @@ fn options(
 }
 
 fn main() {
+    fdi::procs::remember_umask();
     if let Err(e) = real_main() {
         eprintln!("fdi: {e:#}");
         std::process::exit(1);

@@ -115,6 +115,27 @@ fn copy_stderr(name: &'static str, err: ChildStderr, spec: &LogSpec) -> anyhow::
     Ok(())
 }
 
+/// The umask the launcher started with ([`remember_umask`]).
+static UMASK: std::sync::OnceLock<libc::mode_t> = std::sync::OnceLock::new();
+
+fn read_umask() -> libc::mode_t {
+    // SAFETY: umask(2) cannot fail; the old mask is put back at once.
+    unsafe {
+        let old = libc::umask(0o022);
+        libc::umask(old);
+        old
+    }
+}
+
+/// Records the process's umask; call first thing in `main`, before any
+/// thread or iceoryx2 port exists. iceoryx2 0.10 changes the umask of the
+/// whole process for a moment while it binds an event socket, and a child
+/// forked in that moment would inherit 0177 (files only their owner may
+/// read); children get the recorded one instead.
+pub fn remember_umask() {
+    UMASK.get_or_init(read_umask);
+}
+
 fn spawn(
     name: &'static str,
     bin: &Path,
@@ -140,10 +161,13 @@ fn spawn(
             cmd.stdout(Stdio::null());
         }
     }
-    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    let umask = *UMASK.get_or_init(read_umask);
+    // SAFETY: prctl and umask are async-signal-safe; nothing else runs
+    // between fork and exec.
     unsafe {
-        cmd.pre_exec(|| {
+        cmd.pre_exec(move || {
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            libc::umask(umask);
             Ok(())
         });
     }

@@ -27,6 +27,15 @@ pub fn bin(name: &str) -> PathBuf {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.args(["build", "--bins", "--workspace", "--quiet"]);
+        // Not an umask caught from iceoryx2 in another test's thread (see
+        // Proc::spawn_keeping_stderr): binaries only root could run.
+        // SAFETY: umask is async-signal-safe.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::umask(0o022);
+                Ok(())
+            });
+        }
         if target_dir().ends_with("release") {
             cmd.arg("--release");
         }
@@ -104,10 +113,15 @@ impl Proc {
         if !cmd.get_envs().any(|(k, _)| k == "FDI_CONFIG_DIR") {
             cmd.env("FDI_CONFIG_DIR", std::env::temp_dir().join("fdi-test-no-etc"));
         }
-        // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+        // SAFETY: prctl and umask are async-signal-safe; nothing else runs
+        // between fork and exec.
         unsafe {
             cmd.pre_exec(|| {
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                // iceoryx2 sets the whole process's umask to 0177 for a
+                // moment while it binds a socket (another test's thread):
+                // a child forked then would inherit it.
+                libc::umask(0o022);
                 Ok(())
             });
         }

@@ -406,7 +406,9 @@ fn acquisition_never_spins_while_it_waits() {
         !text.lines().any(|l| l.contains(" poll(") && l.contains("POLLIN")),
         "a wait with poll(2), whose timeout is whole milliseconds, is left"
     );
-    eprintln!("{timed_out} timed-out waits ({zero} with zero timeout) for {misses} deadline misses, {reports} reports, {rerequests} re-requests");
+    eprintln!(
+        "{timed_out} timed-out waits ({zero} with zero timeout) for {misses} deadline misses, {reports} reports, {rerequests} re-requests"
+    );
 }
 
 /// `fdi check` for `inst` with `config_dir` as /etc/fdi: (success, FAIL lines, all output).

@@ -5,6 +5,7 @@
 mod acquisition;
 mod board_sim;
 mod install;
+mod package;
 mod pipeline;
 mod resilience;
 mod unattended;
