@@ -603,3 +603,41 @@ fn fdi_check_names_each_missing_piece() {
     let (ok, _, text) = fdi_check(&inst, &etc, &args, &env_ok, allowed);
     assert!(ok, "{text}");
 }
+
+#[test]
+fn fdi_run_needs_no_terminal_no_working_directory_and_no_board_sim() {
+    let _wd = watchdog("headless", Duration::from_secs(90));
+    let dir = TempDir::new("headless");
+    let inst = instance("headless");
+    let link = dir.join("tty");
+    let _sim = board_sim(&link, &inst, &["--no-truth"]);
+    // An installation: the launcher and the three FDI processes, no board-sim.
+    let usr_bin = dir.join("bin");
+    std::fs::create_dir_all(&usr_bin).unwrap();
+    for b in ["fdi", "acquisition", "estimator", "classifier"] {
+        std::fs::copy(fdi_tests::bin(b), usr_bin.join(b)).unwrap();
+    }
+    let state = dir.join("state");
+    let err = dir.join("stderr");
+    let mut cmd = Command::new(usr_bin.join("fdi"));
+    cmd.args(["run", "--instance", &inst, "--duration", "4", "--port"])
+        .arg(&link)
+        .arg("--state-dir")
+        .arg(&state)
+        .env_remove("CARGO")
+        .env("RUST_LOG", "info")
+        .current_dir("/")
+        .stderr(std::fs::File::create(&err).unwrap());
+    // stdin null, stdout a pipe, stderr a file: no terminal anywhere.
+    let mut run = Proc::spawn_keeping_stderr("fdi run", cmd);
+    let status = run.wait();
+    let log = std::fs::read_to_string(&err).unwrap();
+    assert!(status.success(), "fdi run from / failed ({status}): {log}");
+    assert!(!log.contains('\u{1b}'), "colour codes without a terminal: {log:?}");
+    let rows = std::fs::read_to_string(state.join("diagnosis.csv")).unwrap();
+    assert!(rows.lines().count() > 10, "few diagnoses in the state directory: {rows}");
+    for name in ["acquisition.log", "estimator.log", "classifier.log"] {
+        let text = std::fs::read_to_string(state.join(name)).unwrap_or_default();
+        assert!(!text.contains('\u{1b}'), "{name}: colour codes: {text:?}");
+    }
+}
