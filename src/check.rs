@@ -489,12 +489,23 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
         }
     }
 
-    // The binaries.
-    match crate::procs::binaries_dir(&["acquisition", "estimator", "classifier"]) {
-        Ok(d) => {
-            ok(&mut out, format!("binaries: acquisition, estimator, classifier in {}", d.display()))
-        }
-        Err(e) => fail(&mut out, format!("binaries: {e}")),
+    // The binaries, beside this one (as installed; nothing is built here).
+    let dir = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_owned));
+    let missing: Vec<&str> = ["acquisition", "estimator", "classifier"]
+        .into_iter()
+        .filter(|b| !dir.as_ref().is_some_and(|d| d.join(b).is_file()))
+        .collect();
+    let shown = dir.as_ref().map_or_else(|| "?".into(), |d| d.display().to_string());
+    if missing.is_empty() {
+        ok(&mut out, format!("binaries: acquisition, estimator, classifier in {shown}"));
+    } else {
+        fail(
+            &mut out,
+            format!(
+                "binaries: {} missing in {shown}; install the package (or all binaries in one directory)",
+                missing.join(", ")
+            ),
+        );
     }
 
     // Is it running?

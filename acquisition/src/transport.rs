@@ -120,6 +120,10 @@ impl SerialTransport {
         let port = serialport::TTYPort::open(&builder).map_err(|e| PortOpenError {
             path: path.to_owned(),
             reason: match e.kind() {
+                // serialport's flock(LOCK_EX | LOCK_NB) on the device failed.
+                _ if e.description.contains("exclusive lock") => format!(
+                    "another program holds it open exclusively (fuser -v {path} names it); stop that program"
+                ),
                 serialport::ErrorKind::NoDevice => {
                     format!("{e}; is the adapter plugged in and the path right?")
                 }

@@ -542,6 +542,19 @@ fn fdi_check_names_each_missing_piece() {
     a.extend(["--port", &missing]);
     expect_only("port missing", fdi_check(&inst, &etc, &a, &env_ok, allowed), &["does not exist"]);
 
+    // Another program holds the port (an acquisition of another instance).
+    let other = instance("holder");
+    let mut holder = fdi_tests::acquisition(&link, &other, &[]);
+    let held = loop {
+        let r = fdi_check(&inst, &etc, &args, &env_ok, allowed);
+        if !r.0 || holder.child.try_wait().unwrap().is_some() {
+            break r;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    expect_only("port held", held, &["holds it open exclusively"]);
+    drop(holder);
+
     // The account may not use the port (the pty is root's, mode 0600).
     let a = ["--state-dir", &state_s, "--units-dir", &units_s, "--user", "nobody"];
     let (ok, fails, text) = fdi_check(&inst, &etc, &a, &env_ok, allowed);
@@ -597,6 +610,26 @@ fn fdi_check_names_each_missing_piece() {
         .unwrap();
     let (ok, _, text) = fdi_check(&inst, &etc, &args, &env_ok, allowed);
     assert!(!ok && text.contains("outside SCHED_FIFO's range"), "{text}");
+
+    // The process binaries are not beside fdi.
+    let lonely = dir.join("lonely");
+    std::fs::create_dir_all(&lonely).unwrap();
+    std::fs::copy(fdi_tests::bin("fdi"), lonely.join("fdi")).unwrap();
+    write("");
+    let out = Command::new(lonely.join("fdi"))
+        .args(["check", "--instance", &inst])
+        .args(args)
+        .env("FDI_CONFIG_DIR", &etc)
+        .env("FDI_IPC_ROOT", &shm)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let fails = text.lines().filter(|l| l.starts_with("FAIL")).map(str::to_owned).collect();
+    expect_only(
+        "binaries",
+        (out.status.success(), fails, text),
+        &["binaries: acquisition, estimator, classifier missing"],
+    );
 
     // Back to the baseline: all there again.
     write("");
