@@ -47,6 +47,25 @@ impl std::fmt::Display for Finding {
     }
 }
 
+/// The findings so far, in order.
+#[derive(Debug, Default)]
+struct Report(Vec<Finding>);
+
+impl Report {
+    fn add(&mut self, verdict: Verdict, line: String) {
+        self.0.push(Finding { verdict, line });
+    }
+    fn ok(&mut self, line: String) {
+        self.add(Verdict::Ok, line);
+    }
+    fn note(&mut self, line: String) {
+        self.add(Verdict::Note, line);
+    }
+    fn fail(&mut self, line: String) {
+        self.add(Verdict::Fail, line);
+    }
+}
+
 /// What `fdi check` is asked.
 #[derive(Debug, Clone, Default)]
 pub struct CheckOptions {
@@ -268,17 +287,11 @@ pub fn latency_verdict(
 
 /// Runs every check; the report is the findings in order.
 pub fn check(opts: &CheckOptions) -> Vec<Finding> {
-    let mut out = Vec::new();
-    let ok =
-        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Ok, line });
-    let fail =
-        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
-    let note =
-        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Note, line });
+    let mut out = Report::default();
     let instance = opts.instance.as_str();
     if let Err(e) = shared::ipc::validate_instance(instance) {
-        fail(&mut out, e.to_string());
-        return out;
+        out.fail(e.to_string());
+        return out.0;
     }
 
     // The units, and from them the account and the limits.
@@ -301,34 +314,33 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     let account = match account {
         Ok(a) => a,
         Err(e) => {
-            fail(&mut out, e);
-            return out;
+            out.fail(e);
+            return out.0;
         }
     };
     match &units_dir {
-        Some(d) => note(
-            &mut out,
-            format!("checking for user {} with the units in {}", account.name, d.display()),
-        ),
-        None => note(
-            &mut out,
-            format!("checking for user {} (no units installed: as fdi run would)", account.name),
-        ),
+        Some(d) => out.note(format!(
+            "checking for user {} with the units in {}",
+            account.name,
+            d.display()
+        )),
+        None => out.note(format!(
+            "checking for user {} (no units installed: as fdi run would)",
+            account.name
+        )),
     }
 
     // Configuration.
     let file = match shared::config::load_for(instance, opts.config.as_deref()) {
         Ok(f) => f,
         Err(e) => {
-            fail(&mut out, format!("{e}"));
-            return out;
+            out.fail(format!("{e}"));
+            return out.0;
         }
     };
     let files: Vec<String> = file.files().map(|p| p.display().to_string()).collect();
     if files.is_empty() {
-        note(
-            &mut out,
-            format!(
+        out.note(format!(
                 "configuration: no file (looked for {0}/fdi.toml and {0}/{instance}.toml): every setting at its default",
                 shared::config::config_dir().display()
             ),
@@ -338,12 +350,12 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
         Ok(l) => match acquisition::master::LinkConfig::validate(&l) {
             Ok(()) => Some(l),
             Err(e) => {
-                fail(&mut out, format!("configuration: {e}"));
+                out.fail(format!("configuration: {e}"));
                 None
             }
         },
         Err(e) => {
-            fail(&mut out, e.to_string());
+            out.fail(e.to_string());
             None
         }
     };
@@ -371,19 +383,17 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     .into_iter()
     .flatten()
     {
-        fail(&mut out, format!("configuration: {r}"));
+        out.fail(format!("configuration: {r}"));
         config_ok = false;
     }
     if config_ok && !files.is_empty() {
-        ok(&mut out, format!("configuration: {} read and valid", files.join(", ")));
+        out.ok(format!("configuration: {} read and valid", files.join(", ")));
     }
 
     // The serial port.
     let port = opts.port.clone().or_else(|| link.as_ref().and_then(|l| l.port.clone()));
     match &port {
-        None => fail(
-            &mut out,
-            format!(
+        None => out.fail(format!(
                 "serial port: none set; set port in [link] of {}/{instance}.toml to the adapter's /dev/serial/by-id/ name",
                 shared::config::config_dir().display()
             ),
@@ -392,10 +402,6 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     }
 
     // Real-time wishes against the limits the processes will have.
-    let online = shared::realtime::online_cpus();
-    let isolated = std::fs::read_to_string("/sys/devices/system/cpu/isolated")
-        .map(|t| shared::realtime::parse_cpu_list(&t))
-        .unwrap_or_default();
     let rts: Vec<(&str, &str, Realtime, Option<UnitSettings>)> = units
         .iter()
         .filter_map(|(p, t, u)| {
@@ -407,59 +413,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
             Some((*p, *t, rt, u.clone()))
         })
         .collect();
-    let mut any_rt = false;
-    for (process, table, rt, unit) in rts {
-        if !rt.is_requested() {
-            continue;
-        }
-        any_rt = true;
-        let limits = match &unit {
-            Some(u) => Limits {
-                rtprio: u.rtprio.unwrap_or(0),
-                memlock: u.memlock.unwrap_or(8 << 20),
-                cap_sys_nice: account.uid == 0,
-                cap_ipc_lock: account.uid == 0,
-            },
-            None if account.is_caller() => Limits::current(),
-            None => {
-                Limits { rtprio: 0, memlock: 8 << 20, cap_sys_nice: false, cap_ipc_lock: false }
-            }
-        };
-        let mapped = running_pid(instance, process).and_then(vm_size).unwrap_or(TYPICAL_MAPPED);
-        let refusals = rt.check(&limits, &online, mapped);
-        let whose = match &unit {
-            Some(_) => format!("fdi-{process}@.service"),
-            None if account.is_caller() => "this shell".into(),
-            None => "a login shell of that user".into(),
-        };
-        if refusals.is_empty() {
-            ok(&mut out, format!("[{table}.realtime]: allowed by the limits of {whose}"));
-        }
-        for r in refusals {
-            fail(&mut out, format!("[{table}.realtime] {r} (limits of {whose})"));
-        }
-        if let Some(cpu) = rt.cpu
-            && online.contains(&cpu)
-            && !isolated.contains(&cpu)
-        {
-            note(
-                &mut out,
-                format!(
-                    "[{table}.realtime] cpu = {cpu} is not isolated; other work shares it (isolcpus={cpu} on the kernel command line keeps it free)"
-                ),
-            );
-        }
-    }
-    if any_rt
-        && std::fs::read_to_string("/sys/kernel/realtime").map(|t| t.trim() == "1").unwrap_or(false)
-    {
-        ok(&mut out, "kernel: PREEMPT_RT".into());
-    } else if any_rt {
-        note(
-            &mut out,
-            "kernel: not PREEMPT_RT (linux-image-rt-amd64 gives bounded wake-up latency)".into(),
-        );
-    }
+    check_realtime(&mut out, &rts, &account, instance);
 
     // State directory.
     let state_dir = match &opts.state_dir {
@@ -468,7 +422,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
         None => shared::state::default_dir(instance).map_err(|e| e.to_string()),
     };
     match state_dir {
-        Err(e) => fail(&mut out, format!("state directory: {e}")),
+        Err(e) => out.fail(format!("state directory: {e}")),
         Ok(dir) => check_dir(&mut out, "state directory", &dir, &account, units_dir.is_some()),
     }
 
@@ -484,8 +438,8 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
             _ => c.model.clone(),
         };
         match classifier::Model::open(&source) {
-            Ok(m) => ok(&mut out, format!("model {source}: loads ({} classes)", m.n_classes())),
-            Err(e) => fail(&mut out, format!("model: {e}")),
+            Ok(m) => out.ok(format!("model {source}: loads ({} classes)", m.n_classes())),
+            Err(e) => out.fail(format!("model: {e}")),
         }
     }
 
@@ -497,11 +451,9 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
         .collect();
     let shown = dir.as_ref().map_or_else(|| "?".into(), |d| d.display().to_string());
     if missing.is_empty() {
-        ok(&mut out, format!("binaries: acquisition, estimator, classifier in {shown}"));
+        out.ok(format!("binaries: acquisition, estimator, classifier in {shown}"));
     } else {
-        fail(
-            &mut out,
-            format!(
+        out.fail(format!(
                 "binaries: {} missing in {shown}; install the package (or all binaries in one directory)",
                 missing.join(", ")
             ),
@@ -514,27 +466,88 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
         .filter_map(|p| shared::InstanceLock::holder(instance, p))
         .collect();
     if !running.is_empty() {
-        note(&mut out, format!("instance {instance} is running: {}", running.join(", ")));
+        out.note(format!("instance {instance} is running: {}", running.join(", ")));
     }
-    out
+    out.0
+}
+
+/// Each `realtime` table asked for, against the limits its process will
+/// have: the unit's, or the caller's when no unit is installed.
+fn check_realtime(
+    out: &mut Report,
+    wishes: &[(&str, &str, Realtime, Option<UnitSettings>)],
+    account: &Account,
+    instance: &str,
+) {
+    let online = shared::realtime::online_cpus();
+    let isolated = std::fs::read_to_string("/sys/devices/system/cpu/isolated")
+        .map(|t| shared::realtime::parse_cpu_list(&t))
+        .unwrap_or_default();
+    let mut any_rt = false;
+    for (process, table, rt, unit) in wishes {
+        let (process, table, rt) = (*process, *table, *rt);
+        if !rt.is_requested() {
+            continue;
+        }
+        any_rt = true;
+        let limits = match unit {
+            Some(u) => Limits {
+                rtprio: u.rtprio.unwrap_or(0),
+                memlock: u.memlock.unwrap_or(8 << 20),
+                cap_sys_nice: account.uid == 0,
+                cap_ipc_lock: account.uid == 0,
+            },
+            None if account.is_caller() => Limits::current(),
+            None => {
+                Limits { rtprio: 0, memlock: 8 << 20, cap_sys_nice: false, cap_ipc_lock: false }
+            }
+        };
+        let mapped = running_pid(instance, process).and_then(vm_size).unwrap_or(TYPICAL_MAPPED);
+        let refusals = rt.check(&limits, &online, mapped);
+        let whose = match unit {
+            Some(_) => format!("fdi-{process}@.service"),
+            None if account.is_caller() => "this shell".into(),
+            None => "a login shell of that user".into(),
+        };
+        if refusals.is_empty() {
+            out.ok(format!("[{table}.realtime]: allowed by the limits of {whose}"));
+        }
+        for r in refusals {
+            out.fail(format!("[{table}.realtime] {r} (limits of {whose})"));
+        }
+        if let Some(cpu) = rt.cpu
+            && online.contains(&cpu)
+            && !isolated.contains(&cpu)
+        {
+            out.note(format!(
+                    "[{table}.realtime] cpu = {cpu} is not isolated; other work shares it (isolcpus={cpu} on the kernel command line keeps it free)"
+                ),
+            );
+        }
+    }
+    if any_rt
+        && std::fs::read_to_string("/sys/kernel/realtime").map(|t| t.trim() == "1").unwrap_or(false)
+    {
+        out.ok("kernel: PREEMPT_RT".into());
+    } else if any_rt {
+        out.note(
+            "kernel: not PREEMPT_RT (linux-image-rt-amd64 gives bounded wake-up latency)".into(),
+        );
+    }
 }
 
 fn check_port(
-    out: &mut Vec<Finding>,
+    out: &mut Report,
     port: &str,
     instance: &str,
     account: &Account,
     link: Option<&acquisition::master::LinkConfig>,
 ) {
-    let fail =
-        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
     let path = Path::new(port);
     let meta = match std::fs::metadata(path) {
         Ok(m) => m,
         Err(_) => {
-            fail(
-                out,
-                format!(
+            out.fail(format!(
                     "serial port {port} does not exist; plug in the adapter, or set [link] port to its name under /dev/serial/by-id/"
                 ),
             );
@@ -543,22 +556,16 @@ fn check_port(
     };
     let real = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_owned());
     if !port.starts_with("/dev/serial/by-id/") && real.to_string_lossy().contains("ttyUSB") {
-        out.push(Finding {
-            verdict: Verdict::Note,
-            line: format!(
+        out.note(format!(
                 "serial port {port}: a ttyUSB number can change at the next boot or re-plug; name it by /dev/serial/by-id/"
-            ),
-        });
+            ));
     }
     if account.may(&meta, 6) {
-        out.push(Finding {
-            verdict: Verdict::Ok,
-            line: format!(
-                "serial port {port}: user {} may read and write it ({})",
-                account.name,
-                owner_text(&meta)
-            ),
-        });
+        out.ok(format!(
+            "serial port {port}: user {} may read and write it ({})",
+            account.name,
+            owner_text(&meta)
+        ));
     } else {
         let group = nix::unistd::Group::from_gid(meta.gid().into())
             .ok()
@@ -570,30 +577,21 @@ fn check_port(
             "install the package's udev rule (group dialout, mode 0660) and re-plug the adapter"
                 .to_owned()
         };
-        fail(
-            out,
-            format!(
-                "serial port {port}: user {} may not read and write it ({}); {what_to_do}",
-                account.name,
-                owner_text(&meta),
-            ),
-        );
+        out.fail(format!(
+            "serial port {port}: user {} may not read and write it ({}); {what_to_do}",
+            account.name,
+            owner_text(&meta),
+        ));
     }
     // Exclusive open: unless this instance's acquisition already holds it.
     let baud = link.map_or(shared::BAUD, |l| l.baud);
     if let Some(holder) = shared::InstanceLock::holder(instance, "acquisition") {
-        out.push(Finding {
-            verdict: Verdict::Ok,
-            line: format!("serial port {port}: in use by this instance ({holder})"),
-        });
+        out.ok(format!("serial port {port}: in use by this instance ({holder})"));
         return;
     }
     match acquisition::transport::SerialTransport::open(port, baud) {
         Ok(t) => {
-            out.push(Finding {
-                verdict: Verdict::Ok,
-                line: format!("serial port {port}: opens exclusively at {baud} 8N1"),
-            });
+            out.ok(format!("serial port {port}: opens exclusively at {baud} 8N1"));
             let name =
                 real.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             let timer =
@@ -601,22 +599,14 @@ fn check_port(
                     .ok()
                     .and_then(|t| t.trim().parse::<u32>().ok());
             let flag = t.low_latency().map_err(|e| e.raw_os_error().unwrap_or(0));
-            out.push(latency_verdict(port, timer, flag, link.is_none_or(|l| l.low_latency)));
+            out.0.push(latency_verdict(port, timer, flag, link.is_none_or(|l| l.low_latency)));
         }
-        Err(e) => fail(out, format!("{e}")),
+        Err(e) => out.fail(format!("{e}")),
     }
 }
 
 /// A directory the account must be able to create and write.
-fn check_dir(
-    out: &mut Vec<Finding>,
-    what: &str,
-    dir: &Path,
-    account: &Account,
-    systemd_makes_it: bool,
-) {
-    let fail =
-        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
+fn check_dir(out: &mut Report, what: &str, dir: &Path, account: &Account, systemd_makes_it: bool) {
     // The directory, or the nearest parent that exists (it will be created).
     let mut existing = dir.to_owned();
     while !existing.exists() {
@@ -627,26 +617,21 @@ fn check_dir(
     }
     let shown = dir.display();
     if existing != dir && systemd_makes_it && dir.starts_with("/var/lib/fdi") {
-        out.push(Finding {
-            verdict: Verdict::Ok,
-            line: format!(
-                "{what} {shown}: systemd creates /var/lib/fdi for the unit (StateDirectory=fdi)"
-            ),
-        });
+        out.ok(format!(
+            "{what} {shown}: systemd creates /var/lib/fdi for the unit (StateDirectory=fdi)"
+        ));
         return;
     }
     let Ok(meta) = std::fs::metadata(&existing) else {
-        fail(out, format!("{what} {shown}: cannot be reached; give a writable --state-dir"));
+        out.fail(format!("{what} {shown}: cannot be reached; give a writable --state-dir"));
         return;
     };
     if !meta.is_dir() {
-        fail(out, format!("{what} {shown}: {} is not a directory", existing.display()));
+        out.fail(format!("{what} {shown}: {} is not a directory", existing.display()));
         return;
     }
     if !account.may(&meta, 3) {
-        fail(
-            out,
-            format!(
+        out.fail(format!(
                 "{what} {shown}: user {} may not write {} ({}); chown it to the user or give another --state-dir",
                 account.name,
                 existing.display(),
@@ -663,13 +648,10 @@ fn check_dir(
                 let _ = std::fs::remove_file(&probe);
             }
             Err(e) => {
-                fail(
-                    out,
-                    format!(
-                        "{what} {shown}: cannot write in {} ({e}); give a writable --state-dir",
-                        existing.display()
-                    ),
-                );
+                out.fail(format!(
+                    "{what} {shown}: cannot write in {} ({e}); give a writable --state-dir",
+                    existing.display()
+                ));
                 return;
             }
         }
@@ -677,32 +659,24 @@ fn check_dir(
     let free = nix::sys::statvfs::statvfs(&existing)
         .map(|s| s.blocks_available() * s.fragment_size())
         .unwrap_or(0);
-    out.push(Finding {
-        verdict: Verdict::Ok,
-        line: format!("{what} {shown}: writable by {} ({} MiB free)", account.name, free >> 20),
-    });
+    out.ok(format!("{what} {shown}: writable by {} ({} MiB free)", account.name, free >> 20));
 }
 
-fn check_shm(out: &mut Vec<Finding>, account: &Account) {
-    let fail =
-        |out: &mut Vec<Finding>, line: String| out.push(Finding { verdict: Verdict::Fail, line });
+fn check_shm(out: &mut Report, account: &Account) {
     let root = shared::ipc::root();
     let shm = Path::new("/dev/shm");
     match std::fs::metadata(shm) {
         Ok(m) if m.is_dir() && account.may(&m, 3) => {}
         Ok(m) => {
-            fail(
-                out,
-                format!(
-                    "shared memory: /dev/shm is not writable by {} ({})",
-                    account.name,
-                    owner_text(&m)
-                ),
-            );
+            out.fail(format!(
+                "shared memory: /dev/shm is not writable by {} ({})",
+                account.name,
+                owner_text(&m)
+            ));
             return;
         }
         Err(e) => {
-            fail(out, format!("shared memory: /dev/shm is missing ({e}); mount a tmpfs there"));
+            out.fail(format!("shared memory: /dev/shm is missing ({e}); mount a tmpfs there"));
             return;
         }
     }
@@ -715,9 +689,7 @@ fn check_shm(out: &mut Vec<Finding>, account: &Account) {
     }
     let usable = std::fs::metadata(&existing).is_ok_and(|m| m.is_dir() && account.may(&m, 3));
     if !usable {
-        fail(
-            out,
-            format!(
+        out.fail(format!(
                 "shared memory root {}: user {} may not create or write {}; chown -R {} it while no instance runs (the package's tmpfiles rule makes it so at boot)",
                 root.display(),
                 account.name,
@@ -730,7 +702,7 @@ fn check_shm(out: &mut Vec<Finding>, account: &Account) {
     if account.is_caller()
         && let Err(e) = shared::ipc::node("fdi-check")
     {
-        fail(out, format!("shared memory root {}: {e}", root.display()));
+        out.fail(format!("shared memory root {}: {e}", root.display()));
         return;
     }
     let free = nix::sys::statvfs::statvfs(shm)
@@ -738,24 +710,19 @@ fn check_shm(out: &mut Vec<Finding>, account: &Account) {
         .unwrap_or(0);
     // An instance maps a few MiB of segments (its subscriber buffers).
     if free < 64 << 20 {
-        fail(
-            out,
-            format!(
+        out.fail(format!(
                 "shared memory: /dev/shm has {} MiB free; an instance needs some tens of MiB (enlarge the tmpfs)",
                 free >> 20
             ),
         );
         return;
     }
-    out.push(Finding {
-        verdict: Verdict::Ok,
-        line: format!(
-            "shared memory root {}: usable by {} (/dev/shm {} MiB free)",
-            root.display(),
-            account.name,
-            free >> 20
-        ),
-    });
+    out.ok(format!(
+        "shared memory root {}: usable by {} (/dev/shm {} MiB free)",
+        root.display(),
+        account.name,
+        free >> 20
+    ));
 }
 
 #[cfg(test)]
