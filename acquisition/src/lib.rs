@@ -13,14 +13,19 @@
 /// filters, info by default. Levels: error = fatal or data lost, warn =
 /// degraded but running, info = lifecycle, debug = periodic stats, trace =
 /// per frame.
+/// Under systemd the journal stamps each line, so no time is written.
 pub fn init_logging() {
-    tracing_subscriber::fmt()
+    let builder = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .init();
+        );
+    if shared::supervisor::stderr_is_journal() {
+        builder.without_time().init();
+    } else {
+        builder.init();
+    }
 }
 
 pub mod master;

@@ -119,11 +119,17 @@ pub fn init(to_ring: bool) -> Option<LogRing> {
     let builder = tracing_subscriber::fmt().with_env_filter(filter).with_target(false);
     let ok = match &ring {
         Some(r) => builder.with_ansi(false).with_writer(r.clone()).try_init().is_ok(),
-        None => builder
-            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-            .with_writer(std::io::stderr)
-            .try_init()
-            .is_ok(),
+        None => {
+            let b = builder
+                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+                .with_writer(std::io::stderr);
+            // Under systemd the journal stamps each line.
+            if shared::supervisor::stderr_is_journal() {
+                b.without_time().try_init().is_ok()
+            } else {
+                b.try_init().is_ok()
+            }
+        }
     };
     if ok {
         iceoryx2_log::set_logger(&BRIDGE);

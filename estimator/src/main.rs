@@ -119,11 +119,16 @@ fn init_logging() {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    tracing_subscriber::fmt()
+    let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
-        .with_ansi(ansi)
-        .init();
+        .with_ansi(ansi);
+    // Under systemd the journal stamps each line.
+    if shared::supervisor::stderr_is_journal() {
+        builder.without_time().init();
+    } else {
+        builder.init();
+    }
 }
 
 fn one_line(s: &str) -> String {

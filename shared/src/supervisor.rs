@@ -14,6 +14,23 @@
 //! A ping costs one datagram; the crate opens a socket and formats a short
 //! string for it, once every `WATCHDOG_USEC / 2` (seconds), not per frame.
 
+/// Whether stderr is connected to the journal (systemd sets
+/// `JOURNAL_STREAM=<dev>:<inode>` of the stream it gives the unit): the
+/// journal stamps every line itself, so the log lines need no time of
+/// their own there.
+pub fn stderr_is_journal() -> bool {
+    let Some(v) = std::env::var_os("JOURNAL_STREAM") else { return false };
+    let v = v.to_string_lossy();
+    let Some((dev, ino)) = v.split_once(':') else { return false };
+    let (Ok(dev), Ok(ino)) = (dev.parse::<u64>(), ino.parse::<u64>()) else { return false };
+    // SAFETY: fstat writes one stat into `st`, which outlives the call.
+    let mut st: libc::stat = unsafe { std::mem::zeroed() };
+    if unsafe { libc::fstat(2, &mut st) } != 0 {
+        return false;
+    }
+    st.st_dev == dev && st.st_ino == ino
+}
+
 /// Tells the service manager the process is ready (`READY=1`, plus a status
 /// line shown by `systemctl status`). Failures are logged, never fatal.
 pub fn ready(status: &str) {

@@ -38,7 +38,9 @@ fn read_frames(
             on_frame(f);
         });
     }
-    port.write_all(&Command::token_return(20).encode()).unwrap();
+    // board-sim exits as soon as it reads the token return, and may close
+    // its side before our tcdrain returns (EIO): the caller checks its exit.
+    let _ = port.write_all(&Command::token_return(20).encode());
     dec
 }
 

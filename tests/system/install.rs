@@ -154,7 +154,12 @@ fn each_unit_tells_ready_pings_its_watchdog_and_stops_pinging_when_stopped() {
         let log = listen(&socket);
         let mut cmd = unit_command(&unit, &inst, root, &socket);
         let stderr = dir.join(&format!("{name}.stderr"));
-        cmd.stderr(std::fs::File::create(&stderr).unwrap());
+        let file = std::fs::File::create(&stderr).unwrap();
+        // As the journal's stream: systemd names it in JOURNAL_STREAM.
+        let meta = std::os::unix::fs::MetadataExt::dev(&file.metadata().unwrap());
+        let ino = std::os::unix::fs::MetadataExt::ino(&file.metadata().unwrap());
+        cmd.env("JOURNAL_STREAM", format!("{meta}:{ino}"));
+        cmd.stderr(file);
         let child = Proc::spawn_keeping_stderr(name, cmd);
         running.push((name, unit, log, child, stderr));
     }
@@ -185,10 +190,28 @@ fn each_unit_tells_ready_pings_its_watchdog_and_stops_pinging_when_stopped() {
         p.signal(libc::SIGTERM);
     }
     for (name, unit, log, p, stderr) in &mut running {
-        let status = p.wait();
+        // Bounded, so a process that does not stop is named, not a hang.
+        let by = Instant::now() + Duration::from_secs(30);
+        let status = loop {
+            if let Some(st) = p.child.try_wait().unwrap() {
+                break st;
+            }
+            assert!(
+                Instant::now() < by,
+                "{name} did not exit within 30 s of SIGTERM; stderr: {}",
+                std::fs::read_to_string(&*stderr).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
         let err = std::fs::read_to_string(&*stderr).unwrap_or_default();
         assert!(status.success(), "{name} exited with {status}; stderr: {err}");
         assert!(!err.contains('\u{1b}'), "{name}: ANSI codes in its journal output: {err:?}");
+        // The journal stamps each line: no time of its own (2026-12-15T…).
+        let stamped = |l: &str| l.len() > 10 && l.as_bytes()[4] == b'-' && l.as_bytes()[10] == b'T';
+        assert!(
+            !err.is_empty() && !err.lines().any(stamped),
+            "{name}: timestamps in the journal: {err}"
+        );
         std::thread::sleep(Duration::from_millis(300));
         let log = log.lock().unwrap();
         let ready = log.iter().find(|(_, m)| has(m, "READY=1")).unwrap().0;
