@@ -239,12 +239,6 @@ fn running_pid(instance: &str, process: &str) -> Option<u32> {
     holder.split_whitespace().last()?.parse().ok()
 }
 
-fn vm_size(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb = status.lines().find_map(|l| l.strip_prefix("VmSize:"))?;
-    kb.trim().trim_end_matches("kB").trim().parse::<u64>().ok().map(|k| k * 1024)
-}
-
 /// The verdict for the adapter's buffering: `latency_timer` of an FTDI
 /// adapter in ms (from sysfs), and the driver's ASYNC_LOW_LATENCY flag
 /// (`Err(ENOTTY)` for a pseudo-terminal); `sets_it`: acquisition asks for
@@ -502,7 +496,9 @@ fn check_realtime(
                 Limits { rtprio: 0, memlock: 8 << 20, cap_sys_nice: false, cap_ipc_lock: false }
             }
         };
-        let mapped = running_pid(instance, process).and_then(vm_size).unwrap_or(TYPICAL_MAPPED);
+        let mapped = running_pid(instance, process)
+            .and_then(shared::realtime::mapped_bytes_of)
+            .unwrap_or(TYPICAL_MAPPED);
         let refusals = rt.check(&limits, &online, mapped);
         let whose = match unit {
             Some(_) => format!("fdi-{process}@.service"),

@@ -92,15 +92,28 @@ fn effective_capabilities() -> u64 {
 }
 
 fn proc_status_field(key: &str) -> Option<String> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status_field("/proc/self/status", key)
+}
+
+fn status_field(path: &str, key: &str) -> Option<String> {
+    let status = std::fs::read_to_string(path).ok()?;
     status.lines().find_map(|l| l.strip_prefix(key)).map(|v| v.trim().to_owned())
+}
+
+fn vm_size(status_path: &str) -> Option<u64> {
+    status_field(status_path, "VmSize:")
+        .and_then(|v| v.trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map(|kb| kb * 1024)
 }
 
 /// Bytes the process maps now (`VmSize`), 0 if unreadable.
 pub fn mapped_bytes() -> u64 {
-    proc_status_field("VmSize:")
-        .and_then(|v| v.trim_end_matches("kB").trim().parse::<u64>().ok())
-        .map_or(0, |kb| kb * 1024)
+    vm_size("/proc/self/status").unwrap_or(0)
+}
+
+/// Bytes process `pid` maps now (`VmSize`), if it can be read.
+pub fn mapped_bytes_of(pid: u32) -> Option<u64> {
+    vm_size(&format!("/proc/{pid}/status"))
 }
 
 /// Bytes `mlockall` will need: what is mapped now plus a quarter (and at
@@ -144,6 +157,29 @@ fn mib(bytes: u64) -> String {
     if bytes == u64::MAX { "unlimited".into() } else { format!("{} MiB", bytes.div_ceil(1 << 20)) }
 }
 
+/// What to do when SCHED_FIFO `prio` is beyond `limits` (one text for the
+/// check before a run and the refusal during one).
+fn rtprio_advice(prio: i32, limits: &Limits) -> String {
+    let have =
+        if limits.rtprio == u64::MAX { "unlimited".into() } else { limits.rtprio.to_string() };
+    format!(
+        "fifo_priority = {prio} needs RLIMIT_RTPRIO ≥ {prio}, which is {have}; set LimitRTPRIO={prio} (or more) in the unit (ulimit -r in a shell), or drop fifo_priority"
+    )
+}
+
+/// Why `mlockall` cannot cover `mapped` bytes under `limits`, if it cannot.
+fn memlock_refusal(limits: &Limits, mapped: u64) -> Option<String> {
+    let need = memlock_needed(mapped);
+    (!limits.cap_ipc_lock && limits.memlock != u64::MAX && need > limits.memlock).then(|| {
+        format!(
+            "mlockall needs about {} locked (the process maps {}) but RLIMIT_MEMLOCK is {}; set LimitMEMLOCK=infinity in the unit (ulimit -l in a shell), or drop mlockall",
+            mib(need),
+            mib(mapped),
+            mib(limits.memlock)
+        )
+    })
+}
+
 impl Realtime {
     /// Checks what holds on any machine: the priority is in SCHED_FIFO's
     /// range. `table` names the table in the error (`estimator.realtime`).
@@ -184,21 +220,10 @@ impl Realtime {
             && !limits.cap_sys_nice
             && u64::try_from(p).unwrap_or(0) > limits.rtprio
         {
-            refusals.push(format!(
-                "fifo_priority = {p} needs RLIMIT_RTPRIO ≥ {p}, which is {}; set LimitRTPRIO={p} (or more) in the unit (ulimit -r in a shell), or drop fifo_priority",
-                if limits.rtprio == u64::MAX { "unlimited".into() } else { limits.rtprio.to_string() }
-            ));
+            refusals.push(rtprio_advice(p, limits));
         }
-        if self.mlockall && !limits.cap_ipc_lock && limits.memlock != u64::MAX {
-            let need = memlock_needed(mapped);
-            if need > limits.memlock {
-                refusals.push(format!(
-                    "mlockall needs about {} locked (the process maps {}) but RLIMIT_MEMLOCK is {}; set LimitMEMLOCK=infinity in the unit (ulimit -l in a shell), or drop mlockall",
-                    mib(need),
-                    mib(mapped),
-                    mib(limits.memlock)
-                ));
-            }
+        if self.mlockall {
+            refusals.extend(memlock_refusal(limits, mapped));
         }
         refusals
     }
@@ -229,25 +254,17 @@ impl Realtime {
                 libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param)
             };
             if rc != 0 {
-                let limits = Limits::current();
                 let why = std::io::Error::from_raw_os_error(rc);
                 warnings.push(format!(
-                    "realtime: SCHED_FIFO priority {prio} refused ({why}); RLIMIT_RTPRIO is {}: set LimitRTPRIO={prio} (or more) in the unit (ulimit -r in a shell), or drop fifo_priority",
-                    if limits.rtprio == u64::MAX { "unlimited".into() } else { limits.rtprio.to_string() }
+                    "realtime: SCHED_FIFO refused ({why}): {}",
+                    rtprio_advice(prio, &Limits::current())
                 ));
             }
         }
         if self.mlockall {
             let limits = Limits::current();
-            let mapped = mapped_bytes();
-            let need = memlock_needed(mapped);
-            if !limits.cap_ipc_lock && limits.memlock != u64::MAX && need > limits.memlock {
-                warnings.push(format!(
-                    "realtime: mlockall not done: it needs about {} locked (the process maps {}) but RLIMIT_MEMLOCK is {}; set LimitMEMLOCK=infinity in the unit (ulimit -l in a shell), or drop mlockall",
-                    mib(need),
-                    mib(mapped),
-                    mib(limits.memlock)
-                ));
+            if let Some(why) = memlock_refusal(&limits, mapped_bytes()) {
+                warnings.push(format!("realtime: not done: {why}"));
             } else {
                 // SAFETY: plain syscall; locking pages has no memory-safety effect.
                 let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };

@@ -68,11 +68,6 @@ impl Watchdog {
         Self { interval_ns, next_ns: 0 }
     }
 
-    /// The interval between pings, if a watchdog is asked.
-    pub fn interval_ns(&self) -> Option<u64> {
-        self.interval_ns
-    }
-
     /// Pings if one is due at `now_ns` (CLOCK_MONOTONIC). Call on every wake
     /// of the main loop.
     pub fn tick(&mut self, now_ns: u64) {
