@@ -426,7 +426,10 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     // The model.
     if let Ok(c) = &classifier {
         let source = match file.files().last().and_then(Path::parent) {
-            Some(d) if c.model != "paper" && Path::new(&c.model).is_relative() => {
+            Some(d)
+                if !classifier::Model::is_builtin(&c.model)
+                    && Path::new(&c.model).is_relative() =>
+            {
                 d.join(&c.model).display().to_string()
             }
             _ => c.model.clone(),

@@ -15,6 +15,7 @@
 //! - [`plots`] draws the run as PNG (the paper's Fig. 8 and 9, and the latency).
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod check;
 pub mod hlog;
 pub mod latency;

@@ -86,6 +86,32 @@ enum Cmd {
 
 #[derive(Debug, Subcommand)]
 enum Bench {
+    /// Isolation delay of every class transition and false alarms of a
+    /// long fault-free run, in fast mode on board-sim, per model.
+    Diagnosis {
+        /// Seeds per transition (1..=N).
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Hours of motor time of the fault-free run (0: none).
+        #[arg(long, default_value_t = 24.0)]
+        hours: f64,
+        /// Models to measure (repeatable): default, paper or a model file.
+        /// Default: default and paper.
+        #[arg(long)]
+        model: Vec<String>,
+        /// Motor time after each injection (s).
+        #[arg(long, default_value_t = 120.0)]
+        after: f64,
+        /// Only the fault-free run.
+        #[arg(long)]
+        no_transitions: bool,
+        /// The benchmark's folder. Default: runs/bench-diagnosis-TIME.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// A config file laid under each run's (no [classifier] table: use --model).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// End-to-end latency in real time against board-sim.
     Latency {
         /// Seconds to measure.
@@ -241,6 +267,29 @@ fn real_main() -> anyhow::Result<()> {
                 std::process::exit(1);
             }
             println!("instance {}: ready to run", opts.instance);
+        }
+        Cmd::Bench {
+            what: Bench::Diagnosis { seeds, hours, model, after, no_transitions, out, config },
+        } => {
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/bench-diagnosis-{secs}")));
+            let mut b = fdi::bench::DiagnosisBench::new(std::path::absolute(&out)?);
+            b.seeds = seeds;
+            b.hours = hours;
+            b.after_s = after;
+            b.transitions = !no_transitions;
+            b.config = config.map(|c| std::path::absolute(&c)).transpose()?;
+            if !model.is_empty() {
+                b.models = model;
+            }
+            anyhow::ensure!(
+                after > 0.0 && after.is_finite(),
+                "--after must be a positive number of seconds"
+            );
+            let r = fdi::bench::run_bench(&b, |line| eprintln!("{line}"))?;
+            print!("{}", fdi::bench::format(&b, &r));
         }
         Cmd::Bench { what: Bench::Latency { duration, scenario, common } } => {
             anyhow::ensure!(

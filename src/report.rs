@@ -45,6 +45,14 @@ pub struct Segment {
     pub steady_share: Option<f64>,
     /// Classes reported in the stretch other than `class` and `previous` (after start-up).
     pub others: Vec<i32>,
+    /// Delay from the start until `class` was reported for good: the start
+    /// of the run of reports of `class` that lasts to the stretch's end (s).
+    pub isolated_s: Option<f64>,
+    /// Diagnoses (after start-up) that reported a wrong class: a class
+    /// other than `class` and `previous`.
+    pub wrong: usize,
+    /// Times a wrong class began to be reported (false alarms).
+    pub wrong_episodes: usize,
     /// Diagnoses in the stretch.
     pub count: usize,
     /// On the first segment returned by [`SegmentTracker::segments`] only:
@@ -115,6 +123,10 @@ struct Open {
     steady: u64,
     steady_hits: u64,
     others: ClassSet,
+    streak_from_s: Option<f64>,
+    wrong: usize,
+    wrong_episodes: usize,
+    in_wrong: bool,
     count: usize,
 }
 
@@ -132,6 +144,10 @@ impl Open {
             steady: 0,
             steady_hits: 0,
             others: ClassSet::default(),
+            streak_from_s: None,
+            wrong: 0,
+            wrong_episodes: 0,
+            in_wrong: false,
             count: 0,
         }
     }
@@ -151,6 +167,18 @@ impl Open {
         if t >= self.others_from_s && !hit && r.reported != self.previous {
             self.others.insert(r.reported);
         }
+        if hit {
+            self.streak_from_s.get_or_insert(t);
+        } else {
+            self.streak_from_s = None;
+        }
+        let wrong =
+            t >= self.others_from_s && r.reported >= 0 && !hit && r.reported != self.previous;
+        if wrong {
+            self.wrong += 1;
+            self.wrong_episodes += usize::from(!self.in_wrong);
+        }
+        self.in_wrong = wrong;
     }
 
     fn segment(&self, end_s: f64) -> Segment {
@@ -162,6 +190,9 @@ impl Open {
             first_report_s: self.first_report_s,
             steady_share: (self.steady > 0).then(|| self.steady_hits as f64 / self.steady as f64),
             others: self.others.to_vec(),
+            isolated_s: self.streak_from_s.map(|t| t - self.start_s),
+            wrong: self.wrong,
+            wrong_episodes: self.wrong_episodes,
             count: self.count,
             dropped_before: None,
         }
@@ -364,6 +395,22 @@ mod tests {
                 .collect();
             others.sort_unstable();
             others.dedup();
+            let trailing = seg.iter().rev().take_while(|r| r.reported == class).count();
+            let isolated_s = (trailing > 0).then(|| seg[seg.len() - trailing].motor_time_s - start);
+            let others_from = start + if previous < 0 { startup_s } else { 0.0 };
+            let is_wrong: Vec<bool> = seg
+                .iter()
+                .map(|r| {
+                    r.motor_time_s >= others_from
+                        && r.reported >= 0
+                        && r.reported != class
+                        && r.reported != previous
+                })
+                .collect();
+            let wrong = is_wrong.iter().filter(|w| **w).count();
+            let wrong_episodes = (0..is_wrong.len())
+                .filter(|&k| is_wrong[k] && (k == 0 || !is_wrong[k - 1]))
+                .count();
             out.push(Segment {
                 class,
                 previous,
@@ -372,6 +419,9 @@ mod tests {
                 first_report_s,
                 steady_share,
                 others,
+                isolated_s,
+                wrong,
+                wrong_episodes,
                 count: seg.len(),
                 dropped_before: None,
             });

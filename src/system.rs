@@ -90,6 +90,8 @@ pub struct RunOptions {
 /// What a run measured.
 #[derive(Debug)]
 pub struct RunResult {
+    /// The last diagnosis (not a heartbeat) seen.
+    pub last_diagnosis: Option<shared::Diagnosis>,
     /// Diagnoses received (heartbeats not counted).
     pub diagnoses: u64,
     /// The timeline against the truth (simulation).
@@ -122,6 +124,7 @@ struct Observer {
     plot: PlotData,
     timeline: Option<std::io::BufWriter<std::fs::File>>,
     diagnoses: u64,
+    last_diagnosis: Option<shared::Diagnosis>,
     last_seq: Option<u64>,
     last_state: Option<DiagnosisState>,
     latency: Latency,
@@ -173,6 +176,7 @@ impl Observer {
             plot: PlotData::new(),
             timeline,
             diagnoses: 0,
+            last_diagnosis: None,
             last_seq: None,
             last_state: None,
             latency: Latency::new(budget_ns),
@@ -287,6 +291,7 @@ impl Observer {
                 e2e_ns: stages[E2E],
             };
             self.diagnoses += 1;
+            self.last_diagnosis = Some(d);
             self.last_seq = Some(d.seq);
             if self.sim.is_some() {
                 self.segments.push(&r);
@@ -651,6 +656,7 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         std::fs::write(dir.join("summary.txt"), &summary)?;
     }
     let result = RunResult {
+        last_diagnosis: obs.last_diagnosis,
         diagnoses: obs.diagnoses,
         segments: segs,
         latency: obs.latency,

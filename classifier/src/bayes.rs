@@ -155,6 +155,21 @@ impl<const D: usize> GaussianBayes<D> {
 
     /// Discriminants, posteriors and distances of `x` to every class.
     pub fn classify(&self, x: &[f64; D]) -> Classification {
+        self.classify_with(x, &[0.0; D])
+    }
+
+    /// As [`GaussianBayes::classify`] for an estimate `x` that is itself
+    /// uncertain, with variance `x_var` per feature: the predictive density
+    /// p(x | ωᵢ) = N(x; μᵢ, Σᵢ + diag(x_var)) replaces N(x; μᵢ, Σᵢ) in eq. 22
+    /// (and in r²). A wide estimate gives every class nearly the same
+    /// density, so the posterior is flat until the estimate has settled.
+    /// With `x_var` all 0 it is eq. 22 exactly. On the stack only.
+    pub fn classify_with(&self, x: &[f64; D], x_var: &[f64; D]) -> Classification {
+        let widen = x_var.iter().any(|v| *v > 0.0);
+        let extra = SMatrix::<f64, D, D>::from_fn(|r, c| {
+            if r == c && x_var[r] > 0.0 && x_var[r].is_finite() { x_var[r] } else { 0.0 }
+        });
+        let unknown_var = x_var.iter().any(|v| !v.is_finite() || *v < 0.0);
         let mut out = Classification {
             n_classes: self.n,
             discriminants: [0.0; MAX_CLASSES],
@@ -165,12 +180,32 @@ impl<const D: usize> GaussianBayes<D> {
             nearest_class: 0,
         };
         let mut g_max = f64::NEG_INFINITY;
+        if unknown_var {
+            return out; // an estimate of unknown spread has no density
+        }
+        let xv = SVector::<f64, D>::from_column_slice(x);
         for (i, c) in self.classes[..self.n].iter().enumerate() {
             let c = c.as_ref().expect("classes below n are prepared");
-            let y = c.chol_inv * (SVector::<f64, D>::from_column_slice(x) - c.mean);
-            let r2 = y.norm_squared();
+            let (r2, log_norm) = if widen {
+                let cov = SMatrix::<f64, D, D>::from_fn(|r, k| c.spec.covariance[r][k]) + extra;
+                match cov.cholesky() {
+                    Some(chol) => {
+                        let l = chol.l();
+                        let y = l
+                            .solve_lower_triangular(&(xv - c.mean))
+                            .unwrap_or_else(|| SVector::repeat(f64::NAN));
+                        let log_det: f64 = (0..D).map(|r| 2.0 * l[(r, r)].ln()).sum();
+                        let log_norm =
+                            -(D as f64) / 2.0 * LN_2PI - 0.5 * log_det + c.spec.prior.ln();
+                        (y.norm_squared(), log_norm)
+                    }
+                    None => (f64::NAN, f64::NAN),
+                }
+            } else {
+                ((c.chol_inv * (xv - c.mean)).norm_squared(), c.log_norm)
+            };
             // eq. 22
-            let g = -0.5 * r2 + c.log_norm;
+            let g = -0.5 * r2 + log_norm;
             out.mahalanobis2[i] = r2;
             out.discriminants[i] = g;
             // eq. 19 (ties go to the lower class number)
@@ -243,6 +278,27 @@ fn prepare<const D: usize>(spec: &ClassSpec<D>) -> Result<Prepared<D>, ClassDefe
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_uncertain_estimate_has_a_flat_posterior_that_sharpens() {
+        let sut = one_d(&[(2.18, 8.6e-4, 0.5), (2.33, 6.4e-4, 0.5)]);
+        let x = [2.30];
+        let sharp = sut.classify(&x);
+        assert!(sharp.posteriors[1] > 0.99, "{:?}", sharp.posteriors);
+        assert_eq!(sut.classify_with(&x, &[0.0]), sharp);
+        let wide = sut.classify_with(&x, &[1.0]);
+        assert!(wide.posteriors[1] < 0.6 && wide.posteriors[0] > 0.4, "{:?}", wide.posteriors);
+        assert!(wide.mahalanobis2[0] < 0.1);
+        let mut last = 0.5;
+        for v in [1e-1, 1e-2, 1e-3, 1e-4, 1e-6] {
+            let p = sut.classify_with(&x, &[v]).posteriors[1];
+            assert!(p >= last, "sharpens as the variance shrinks: {p} after {last}");
+            last = p;
+        }
+        assert!((last - sharp.posteriors[1]).abs() < 1e-3);
+        let nan = sut.classify_with(&x, &[f64::NAN]);
+        assert!(!nan.log_evidence.is_finite() && nan.instant_class(10.0) == shared::CLASS_UNKNOWN);
+    }
 
     fn one_d(classes: &[(f64, f64, f64)]) -> GaussianBayes<1> {
         let specs: Vec<_> = classes

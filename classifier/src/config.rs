@@ -3,7 +3,9 @@
 //!
 //! ```toml
 //! [classifier]
-//! model = "paper"              # or a model file, relative to the config file
+//! model = "default"            # "default" (trained on board-sim), "paper" (Table 4 on R) or a model file, relative to the config file
+//! credible_posterior = 0.999   # a class is named only when its posterior reaches this
+//! settle_ms = 10000            # this long after a change, "no class credible" means unknown
 //! unknown_probability = 0.999  # χ² quantile p for the unknown bound
 //! # unknown_mahalanobis2 = 12.0  # or an explicit bound on r²
 //! hold_estimates = 50          # consecutive estimates before a class is reported
@@ -61,8 +63,14 @@ impl ScreenMode {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ClassifierConfig {
-    /// `paper` (the built-in Table 4 model) or a model file. By default, `paper`.
+    /// `default` (the built-in model trained on board-sim's paper motor),
+    /// `paper` (the built-in Table 4 model) or a model file. By default, `default`.
     pub model: String,
+    /// Posterior a class must reach to be named. By default, 0.999.
+    pub credible_posterior: f64,
+    /// Time after a detected change (ms) past which an estimate that names
+    /// no class credibly is `unknown` rather than `changing`. By default, 10 000.
+    pub settle_ms: u64,
     /// p of the χ² quantile that bounds the squared Mahalanobis distance to
     /// the nearest class; past it the estimate is "unknown". In (0, 1]; 1
     /// never says unknown. By default, 0.999 (10.828 for d = 1, 13.816 for d = 2).
@@ -91,7 +99,9 @@ pub struct ClassifierConfig {
 impl Default for ClassifierConfig {
     fn default() -> Self {
         Self {
-            model: "paper".to_owned(),
+            model: "default".to_owned(),
+            credible_posterior: crate::diagnoser::DEFAULT_CREDIBLE_POSTERIOR,
+            settle_ms: crate::diagnoser::DEFAULT_SETTLE_MS,
             unknown_probability: 0.999,
             unknown_mahalanobis2: None,
             hold_estimates: DEFAULT_HOLD,
@@ -151,6 +161,10 @@ pub struct Settings {
     pub unknown_bound: f64,
     /// Hysteresis hold in estimates.
     pub hold: u32,
+    /// Posterior a class must reach.
+    pub credible_posterior: f64,
+    /// Settle time after a change (ms).
+    pub settle_ms: u64,
     /// Diagnosis log.
     pub log: PathBuf,
     /// The instance's state directory (warm state, logs).
@@ -188,7 +202,7 @@ impl Settings {
         };
         let model = match &overrides.model {
             Some(m) => Model::open(m)?,
-            None if config.model == "paper" => Model::paper(),
+            None if Model::is_builtin(&config.model) => Model::open(&config.model)?,
             None => Model::load(&rel(Path::new(&config.model)))?,
         };
         let p = overrides.unknown_probability.unwrap_or(config.unknown_probability);
@@ -227,11 +241,21 @@ impl Settings {
                 message: "must be at least 1 (1: report every estimate's own class)",
             });
         }
+        let credible = config.credible_posterior;
+        if !(credible > 0.0 && credible <= 1.0) {
+            return Err(SettingsError::Value {
+                key: "credible_posterior",
+                value: credible.to_string(),
+                message: "must be in (0, 1], e.g. 0.999",
+            });
+        }
         Ok(Self {
             instance: instance.to_owned(),
             model,
             unknown_bound,
             hold,
+            credible_posterior: credible,
+            settle_ms: config.settle_ms,
             log: overrides
                 .log
                 .clone()
@@ -258,7 +282,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn defaults_are_the_paper_model_and_chi2_bound() {
+    fn defaults_are_the_trained_model_and_chi2_bound() {
         let sut = Settings::resolve(
             "m",
             &ClassifierConfig::default(),
@@ -267,8 +291,10 @@ mod tests {
             Path::new("/s"),
         )
         .unwrap();
-        assert_eq!(sut.model.name(), "paper");
-        assert!((sut.unknown_bound - 10.828).abs() < 1e-3);
+        assert_eq!(sut.model.name(), "default");
+        assert_eq!(sut.model.dim(), 2);
+        assert!((sut.unknown_bound - 13.816).abs() < 1e-3);
+        assert_eq!(sut.credible_posterior, 0.95);
         assert_eq!(sut.hold, 50);
         assert_eq!(sut.delivery, Delivery::RealTime);
         assert_eq!(sut.log, Path::new("/s/diagnosis.csv"));
@@ -310,7 +336,7 @@ mod tests {
         assert_eq!(sut.log, Path::new("here.csv"));
         assert_eq!(sut.delivery, Delivery::Lossless);
         assert_eq!(sut.screen, ScreenMode::Plain);
-        assert!((sut.unknown_bound - 6.635).abs() < 1e-3);
+        assert!((sut.unknown_bound - 9.210).abs() < 1e-3);
     }
 
     #[test]

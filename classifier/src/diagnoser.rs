@@ -1,6 +1,22 @@
 //! [`Diagnoser`]: one [`Estimate`] in, one [`Diagnosis`] out — the model,
 //! the unknown bound, the hysteresis and the diagnosis state, without any I/O.
 //!
+//! Each estimate is classified as it is: the predictive density
+//! N(μᵢ, Σᵢ + P̂) with the estimate's own variance P̂ (see
+//! [`crate::GaussianBayes::classify_with`]). Its instant decision is
+//!
+//! - no class (`changing`) if the estimator has just detected a change, if
+//!   the features or their variances are not yet known, or if no class's posterior reaches
+//!   `[classifier] credible_posterior` (0.999) while the estimate is young
+//!   (fewer than `settle_ms`, 10 s, since the last change);
+//! - `unknown` if even the nearest class is farther than the χ² bound, or
+//!   if the estimate has settled and still no class is credible (it lies
+//!   between classes: a fault the model does not know);
+//! - else the most probable class.
+//!
+//! A detected change ends the reported class at once (state `changing`);
+//! a class is reported once its instant decision has held `hold` times.
+//!
 //! The state ([`DiagnosisState`]) is `ok` while a class is reported,
 //! `unknown` while "unknown" is, `changing` while no class has held yet,
 //! and `stale` when no *updated* estimate has come for the stale time:
@@ -28,8 +44,16 @@ pub struct Diagnoser {
     since_update: u64,
     last_estimate_ns: u64,
     stale: bool,
+    credible: f64,
+    settle_estimates: u64,
     last: Diagnosis,
 }
+
+/// The default credible posterior: 0.999 (`[classifier] credible_posterior`).
+pub const DEFAULT_CREDIBLE_POSTERIOR: f64 = 0.95;
+
+/// The default settle time: 10 000 ms (`[classifier] settle_ms`).
+pub const DEFAULT_SETTLE_MS: u64 = 10_000;
 
 /// The default stale time: 2000 ms (`[classifier] stale_after_ms`).
 pub const DEFAULT_STALE_AFTER_MS: u64 = 2000;
@@ -57,10 +81,40 @@ impl Diagnoser {
             since_update: 0,
             last_estimate_ns: 0,
             stale: false,
+            credible: DEFAULT_CREDIBLE_POSTERIOR,
+            settle_estimates: DEFAULT_SETTLE_MS / 20,
             last: Diagnosis::default(),
         };
         sut.set_staleness(DEFAULT_STALE_AFTER_MS, 20);
         sut
+    }
+
+    /// A class is named only when its posterior reaches `credible`; an
+    /// estimate `settle_ms` after the last change that has none is unknown.
+    pub fn with_credibility(mut self, credible: f64, settle_ms: u64, period_ms: u64) -> Self {
+        self.credible = credible;
+        self.settle_estimates = settle_ms.div_ceil(period_ms.max(1));
+        self
+    }
+
+    /// The instant decision of `c` for estimate `e` (module docs).
+    fn decide(&self, e: &Estimate, x: &[f64; 2], x_var: &[f64; 2], c: &Classification) -> i32 {
+        let d = self.model.dim();
+        let known = x[..d].iter().chain(&x_var[..d]).all(|v| v.is_finite());
+        if e.since_change == 0 || !known {
+            return CLASS_NONE;
+        }
+        let instant = c.instant_class(self.bound);
+        if instant == CLASS_UNKNOWN {
+            return CLASS_UNKNOWN;
+        }
+        if c.posteriors[instant as usize] >= self.credible {
+            instant
+        } else if e.since_change >= self.settle_estimates {
+            CLASS_UNKNOWN
+        } else {
+            CLASS_NONE
+        }
     }
 
     /// Stale after `stale_after_ms` without an updated estimate, at one
@@ -95,14 +149,19 @@ impl Diagnoser {
         } else {
             self.since_update = self.since_update.saturating_add(1);
         }
-        let c = self.model.classify(e.r_ohm, e.ke_v_per_rpm);
-        let instant = c.instant_class(self.bound);
+        let (x, x_var) = self.model.features_of(e);
+        let c = self.model.classify_values(&x, &x_var);
+        let instant = self.decide(e, &x, &x_var, &c);
         let stale = self.since_update >= self.stale_after_estimates;
         let (reported, state) = if stale {
             self.enter_stale();
             (CLASS_NONE, DiagnosisState::Stale)
         } else {
             self.stale = false;
+            if e.since_change == 0 {
+                // a change: the class reported so far no longer holds
+                self.hysteresis.suspend();
+            }
             let reported = self.hysteresis.update(instant);
             (reported, state_of(reported))
         };
@@ -120,6 +179,17 @@ impl Diagnoser {
             _pad: [0; 3],
             posteriors,
             mahalanobis2: c.mahalanobis2,
+            features: [x[0], if self.model.dim() > 1 { x[1] } else { f64::NAN }],
+            feature_sd: [
+                x_var[0].sqrt(),
+                if self.model.dim() > 1 { x_var[1].sqrt() } else { f64::NAN },
+            ],
+            r20_norm_ohm: e.r20_norm_ohm,
+            i_mean_a: e.i_mean_a,
+            winding_c: e.winding_c,
+            change_level: e.change_level,
+            since_change: e.since_change,
+            changes: e.counters.changes_detected + e.counters.load_changes_detected,
         };
         self.last = d;
         (d, c)
@@ -196,8 +266,10 @@ mod tests {
             seq,
             stamps: Stamps { sample_ns: 5_000_000_000 + seq * 20_000_000, ..Stamps::default() },
             r_ohm: r,
+            r_norm_ohm: r,
             ke_v_per_rpm: 0.0295,
             updated: 1,
+            since_change: u64::MAX,
             ..Estimate::default()
         }
     }

@@ -41,6 +41,9 @@ pub fn header(n_classes: usize) -> String {
         h.push_str(&format!(",p{i}"));
     }
     h.push_str(",latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns,state");
+    h.push_str(
+        ",r20_norm_ohm,i_mean_a,winding_c,x0,x0_sd,x1,x1_sd,since_change_s,changes,change_level",
+    );
     h
 }
 
@@ -67,10 +70,32 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
     let nearest = nearest(d, n);
     let _ = write!(buf, ",{},{},", class_label(d.instant_class), nearest);
     push_r2(buf, if n > 0 { d.mahalanobis2[nearest] } else { f64::NAN });
-    let _ = writeln!(buf, ",{},{}", s.sample_ns, d.state().as_str());
+    let _ = write!(buf, ",{},{}", s.sample_ns, d.state().as_str());
+    // the change state and how sure the estimate is (empty where unknown)
+    for v in [d.r20_norm_ohm, d.i_mean_a, d.winding_c] {
+        push_num(buf, v, 5);
+    }
+    for k in 0..2 {
+        push_num(buf, d.features[k], 6);
+        push_num(buf, d.feature_sd[k], 6);
+    }
+    buf.push(b',');
+    if d.since_change != u64::MAX {
+        let _ = write!(buf, "{:.2}", d.since_change as f64 * 0.02);
+    }
+    let _ = writeln!(buf, ",{},{:.3}", d.changes, d.change_level[0].max(d.change_level[1]));
+}
+
+fn push_num(buf: &mut Vec<u8>, v: f64, decimals: usize) {
+    buf.push(b',');
+    if v.is_finite() {
+        let _ = write!(buf, "{v:.decimals$}");
+    }
 }
 
 /// What the log thread is handed.
+// The queue holds plain values; boxing the large variant would allocate per row.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 pub enum LogItem {
     /// A diagnosis and its motor time (NaN if unknown).

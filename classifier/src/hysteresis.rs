@@ -4,7 +4,8 @@
 //!
 //! A *prior* class (the one reported before a restart or before the
 //! estimates went stale) is reported again at once if the first instant
-//! class agrees with it, and forgotten if it does not: a warm start is
+//! class that names something (not "no class yet") agrees with it, and
+//! forgotten if it does not: a warm start is
 //! back at once, a changed motor waits for the hold like any new class.
 
 use shared::CLASS_NONE;
@@ -65,7 +66,12 @@ impl Hysteresis {
     /// Takes the next instant class (0.., or [`shared::CLASS_UNKNOWN`]) and
     /// returns the reported class.
     pub fn update(&mut self, instant: i32) -> i32 {
-        let prior = std::mem::replace(&mut self.prior, CLASS_NONE);
+        // the prior waits for the first estimate that says something
+        let prior = if instant == CLASS_NONE {
+            self.prior
+        } else {
+            std::mem::replace(&mut self.prior, CLASS_NONE)
+        };
         if prior != CLASS_NONE && instant == prior && self.reported == CLASS_NONE {
             self.candidate = instant;
             self.run = self.hold;
@@ -152,6 +158,12 @@ mod tests {
         assert_eq!(sut.update(1), CLASS_NONE);
         assert_eq!(sut.update(2), CLASS_NONE, "the prior is gone after one disagreement");
         assert_eq!(sut.update(2), CLASS_NONE);
+        assert_eq!(sut.update(2), 2);
+        // "no class yet" neither confirms nor forgets it
+        let mut sut = Hysteresis::with_prior(5, 2);
+        assert_eq!(sut.update(CLASS_NONE), CLASS_NONE);
+        assert_eq!(sut.update(CLASS_NONE), CLASS_NONE);
+        assert_eq!(sut.prior(), 2);
         assert_eq!(sut.update(2), 2);
     }
 

@@ -63,5 +63,5 @@ pub use model::{ClassEntry, ClassView, Feature, Model};
 pub use offline::{classify_file, classify_stream};
 pub use screen::{Counters, History, Monitor, Percentiles, View, dashboard};
 pub use service::{RunSummary, run};
-pub use train::{Priors, train, train_from_reader};
+pub use train::{Priors, Trainer, train, train_from_reader};
 pub use warm::{WarmState, model_identity};

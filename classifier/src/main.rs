@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use classifier::{ClassifierConfig, Feature, Model, Overrides, Priors, ScreenMode, Settings};
@@ -83,13 +83,22 @@ enum PriorsArg {
 enum Command {
     /// Trains a model: per-class mean and covariance from labeled estimates.
     Train {
-        /// Estimates CSV with a `class` column (0–7) and `r_ohm` (and `ke_v_per_rpm`).
+        /// Estimates CSV with a `class` column (0–7) and the feature columns
+        /// (repeatable).
         #[arg(long)]
-        input: PathBuf,
+        input: Vec<PathBuf>,
+        /// `CLASS=FILE`: every row of estimates CSV FILE is of class CLASS
+        /// (repeatable; e.g. `estimator replay` output of a run in one class).
+        #[arg(long, value_name = "CLASS=FILE")]
+        labeled: Vec<String>,
+        /// Leave out the first S seconds (at 20 ms a row) of each file.
+        #[arg(long, value_name = "S", default_value_t = 0.0)]
+        skip_s: f64,
         /// Model file to write (TOML).
         #[arg(long)]
         output: PathBuf,
-        /// Features: `r` or `r,ke`.
+        /// Features, one or two of: r_ohm (r), ke_v_per_rpm (ke), r20_ohm
+        /// (r20), r20_norm_ohm (r20n), i_mean_a (i); e.g. `r20n,i`.
         #[arg(long, default_value = "r")]
         features: String,
         /// Priors: equal (1/n, as the paper) or frequency (share of the rows).
@@ -131,15 +140,53 @@ fn main() -> ExitCode {
 fn real_main(cli: Cli) -> Result<()> {
     match cli.command {
         None => serve(cli.run),
-        Some(Command::Train { input, output, features, priors }) => {
+        Some(Command::Train { input, labeled, skip_s, output, features, priors }) => {
             let Some(features) = Feature::parse_list(&features) else {
-                bail!("--features {features:?}: give r, ke or r,ke");
+                bail!(
+                    "--features {features:?}: give one or two of r, ke, r20, r20n, i (e.g. r20n,i)"
+                );
             };
             let priors = match priors {
                 PriorsArg::Equal => Priors::Equal,
                 PriorsArg::Frequency => Priors::Frequency,
             };
-            let model = classifier::train(&input, &output, &features, priors)?;
+            if input.is_empty() && labeled.is_empty() {
+                bail!(
+                    "give the training data: --input FILE (with a class column) or --labeled CLASS=FILE"
+                );
+            }
+            if !(skip_s >= 0.0 && skip_s.is_finite()) {
+                bail!("--skip-s {skip_s}: give the seconds to leave out, ≥ 0");
+            }
+            let skip_rows = (skip_s / 0.02).round() as u64;
+            let mut trainer = classifier::Trainer::new(&features);
+            let mut sources: Vec<(Option<usize>, PathBuf)> =
+                input.into_iter().map(|p| (None, p)).collect();
+            for l in &labeled {
+                let Some((c, f)) = l.split_once('=') else {
+                    bail!("--labeled {l:?}: give CLASS=FILE, e.g. 2=runs/c2/estimates.csv");
+                };
+                let Some(c) = c.trim().parse::<usize>().ok().filter(|c| *c < shared::MAX_CLASSES)
+                else {
+                    bail!(
+                        "--labeled {l:?}: {c:?} is not a class number 0–{}",
+                        shared::MAX_CLASSES - 1
+                    );
+                };
+                sources.push((Some(c), PathBuf::from(f)));
+            }
+            for (label, path) in &sources {
+                let name = path.display().to_string();
+                let f =
+                    std::fs::File::open(path).with_context(|| format!("{name}: cannot open"))?;
+                trainer.add(std::io::BufReader::new(f), &name, *label, skip_rows)?;
+            }
+            let model = trainer.model(priors)?;
+            std::fs::write(&output, model.to_toml())
+                .with_context(|| format!("{}: cannot write the model", output.display()))?;
+            if trainer.skipped() > 0 {
+                println!("left out {} row(s) whose features were not yet known", trainer.skipped());
+            }
             for i in 0..model.n_classes() {
                 let c = model.class(i);
                 println!(

@@ -32,29 +32,50 @@ use shared::MAX_CLASSES;
 use crate::bayes::{ClassSpec, Classification, GaussianBayes};
 use crate::error::{ClassDefect, ModelError};
 
-/// A feature the estimator provides.
+/// A feature the estimator provides (a field of [`shared::Estimate`], and
+/// a column of estimate CSV files and of the diagnosis log).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Feature {
-    /// R̂ \[Ω\], column `r_ohm`.
+    /// R̂ at the winding's temperature \[Ω\], column `r_ohm` (the paper's).
     R,
     /// K̂_E (V/rpm), column `ke_v_per_rpm`.
     Ke,
+    /// R̂ with the supply's error taken out \[Ω\], column `r_norm_ohm`.
+    RNorm,
+    /// R̂ referred to 20 °C \[Ω\], column `r20_ohm`.
+    R20,
+    /// R̂₂₀ with the supply's error taken out \[Ω\], column `r20_norm_ohm`.
+    R20Norm,
+    /// Mean motor current Ī (A), column `i_mean_a`: the load.
+    IMean,
 }
 
 impl Feature {
+    /// Every feature.
+    pub const ALL: [Self; 6] =
+        [Self::R, Self::Ke, Self::RNorm, Self::R20, Self::R20Norm, Self::IMean];
+
     /// Its column name in estimate CSV files and the model file.
     pub const fn column(self) -> &'static str {
         match self {
             Self::R => "r_ohm",
             Self::Ke => "ke_v_per_rpm",
+            Self::RNorm => "r_norm_ohm",
+            Self::R20 => "r20_ohm",
+            Self::R20Norm => "r20_norm_ohm",
+            Self::IMean => "i_mean_a",
         }
     }
 
-    /// `r_ohm` / `r` or `ke_v_per_rpm` / `ke`.
+    /// Its column or short name (`r`, `ke`, `r20`, `r20n`, `i`).
     pub fn parse(s: &str) -> Option<Self> {
         match s.trim() {
             "r_ohm" | "r" | "R" => Some(Self::R),
             "ke_v_per_rpm" | "ke" | "KE" | "K_E" => Some(Self::Ke),
+            "r_norm_ohm" | "rn" => Some(Self::RNorm),
+            "r20_ohm" | "r20" => Some(Self::R20),
+            "r20_norm_ohm" | "r20n" => Some(Self::R20Norm),
+            "i_mean_a" | "i" | "i_mean" => Some(Self::IMean),
             _ => None,
         }
     }
@@ -67,10 +88,26 @@ impl Feature {
         (!list.is_empty() && list.len() <= 2 && distinct).then_some(list)
     }
 
-    fn of(self, r: f64, ke: f64) -> f64 {
+    /// The column read in its place from a CSV file that lacks this one
+    /// (written before it existed): `r_ohm` for `r_norm_ohm`, `r20_ohm` for
+    /// `r20_norm_ohm`.
+    pub const fn fallback(self) -> Option<Self> {
         match self {
-            Self::R => r,
-            Self::Ke => ke,
+            Self::RNorm => Some(Self::R),
+            Self::R20Norm => Some(Self::R20),
+            _ => None,
+        }
+    }
+
+    /// Its value and the estimate's variance of it in `e`.
+    pub fn of(self, e: &shared::Estimate) -> (f64, f64) {
+        match self {
+            Self::R => (e.r_ohm, e.r_var),
+            Self::Ke => (e.ke_v_per_rpm, e.ke_var),
+            Self::RNorm => (e.r_norm_ohm, e.r_norm_var),
+            Self::R20 => (e.r20_ohm, e.r20_var),
+            Self::R20Norm => (e.r20_norm_ohm, e.r20_norm_var),
+            Self::IMean => (e.i_mean_a, e.i_mean_var),
         }
     }
 }
@@ -83,6 +120,9 @@ pub const PAPER_TABLE4_R: [(f64, f64); 5] = [
     (2.5920, 6.0077e-4),
     (3.1124, 2.6e-3),
 ];
+
+/// The shipped default model file (see [`Model::default_trained`]).
+pub const DEFAULT_MODEL: &str = include_str!("../models/default.toml");
 
 /// The paper's class names (SPEC §4).
 pub const PAPER_CLASS_NAMES: [&str; 5] =
@@ -149,7 +189,12 @@ struct ModelFile {
 }
 
 impl Model {
-    /// The paper's Table 4 on R alone, equal priors 0.2 (SPEC §4).
+    /// The paper's Table 4 on R alone, equal priors 0.2 (SPEC §4). The
+    /// feature is R̂ at the winding's temperature with the supply's error
+    /// taken out (`r_norm_ohm`): a fresh estimate after a change sees the
+    /// supply as it is now, where the paper's 200 s memory averaged its
+    /// wander (which is in Table 4's variances). A model file with
+    /// `features = ["r_ohm"]` and these numbers is the paper's exactly.
     pub fn paper() -> Self {
         let entries: Vec<ClassEntry> = PAPER_TABLE4_R
             .iter()
@@ -162,15 +207,34 @@ impl Model {
                 samples: None,
             })
             .collect();
-        Self::from_entries("paper", &[Feature::R], &entries)
+        Self::from_entries("paper", &[Feature::RNorm], &entries)
             .expect("the paper's Table 4 is a valid model")
-            .with_description("paper Table 4 on R (SPEC §4)")
+            .with_description(
+                "paper Table 4 on R̂ (SPEC §4), R̂ normalised by K̂_E against the supply's error",
+            )
     }
 
-    /// `paper` for [`Model::paper`], else a model file ([`Model::load`]).
-    /// (A file actually named `paper` is given as `./paper`.)
+    /// The model trained with `classifier train` on board-sim's paper
+    /// motor (`tools/train-model.sh` regenerates `classifier/models/default.toml`):
+    /// R̂₂₀ normalised by K̂_E, and the mean current Ī.
+    pub fn default_trained() -> Self {
+        Self::from_toml(DEFAULT_MODEL, "default").expect("the shipped default model is valid")
+    }
+
+    /// Whether `source` names a built-in model (`default`, `paper`).
+    pub fn is_builtin(source: &str) -> bool {
+        matches!(source, "default" | "paper")
+    }
+
+    /// `paper` for [`Model::paper`], `default` for
+    /// [`Model::default_trained`], else a model file ([`Model::load`]). (A
+    /// file actually named `paper` is given as `./paper`.)
     pub fn open(source: &str) -> Result<Self, ModelError> {
-        if source == "paper" { Ok(Self::paper()) } else { Self::load(Path::new(source)) }
+        match source {
+            "paper" => Ok(Self::paper()),
+            "default" => Ok(Self::default_trained()),
+            _ => Self::load(Path::new(source)),
+        }
     }
 
     /// Reads and checks a model file.
@@ -195,8 +259,9 @@ impl Model {
                 match parsed {
                     Some(f) if !f.is_empty() && f.len() <= 2 && (f.len() < 2 || f[0] != f[1]) => f,
                     _ => {
+                        let names: Vec<&str> = Feature::ALL.iter().map(|f| f.column()).collect();
                         return Err(invalid(format!(
-                            "features = {list:?} is not one or two distinct of \"r_ohm\", \"ke_v_per_rpm\""
+                            "features = {list:?} is not one or two distinct of {names:?}"
                         )));
                     }
                 }
@@ -349,15 +414,43 @@ impl Model {
         }
     }
 
-    /// Classifies an estimate; picks the model's features from R̂ and K̂_E.
-    pub fn classify(&self, r_ohm: f64, ke_v_per_rpm: f64) -> Classification {
+    /// Classifies feature values `x` (in the model's feature order; entries
+    /// past [`Model::dim`] ignored) with their variances `x_var` (0: exact;
+    /// see [`GaussianBayes::classify_with`]).
+    pub fn classify_values(&self, x: &[f64; 2], x_var: &[f64; 2]) -> Classification {
         match &self.inner {
-            Inner::D1(b) => b.classify(&[self.features[0].of(r_ohm, ke_v_per_rpm)]),
-            Inner::D2(b) => b.classify(&[
-                self.features[0].of(r_ohm, ke_v_per_rpm),
-                self.features[1].of(r_ohm, ke_v_per_rpm),
-            ]),
+            Inner::D1(b) => b.classify_with(&[x[0]], &[x_var[0]]),
+            Inner::D2(b) => b.classify_with(x, x_var),
         }
+    }
+
+    /// The model's features of `e` and their variances.
+    pub fn features_of(&self, e: &shared::Estimate) -> ([f64; 2], [f64; 2]) {
+        let (mut x, mut v) = ([0.0; 2], [0.0; 2]);
+        for (k, f) in self.features.iter().enumerate() {
+            (x[k], v[k]) = f.of(e);
+        }
+        (x, v)
+    }
+
+    /// Classifies an estimate as it is: the predictive density with the
+    /// estimate's own variance added (see [`GaussianBayes::classify_with`]).
+    pub fn classify_estimate(&self, e: &shared::Estimate) -> Classification {
+        let (x, v) = self.features_of(e);
+        self.classify_values(&x, &v)
+    }
+
+    /// Classifies R̂ and K̂_E taken as exact (for 1 or 2 of those
+    /// features; R̂ stands for `r_norm_ohm` too).
+    pub fn classify(&self, r_ohm: f64, ke_v_per_rpm: f64) -> Classification {
+        let e = shared::Estimate {
+            r_ohm,
+            r_norm_ohm: r_ohm,
+            ke_v_per_rpm,
+            ..shared::Estimate::default()
+        };
+        let (x, _) = self.features_of(&e);
+        self.classify_values(&x, &[0.0; 2])
     }
 
     /// The χ² bound on r² for `p`, with d degrees of freedom.

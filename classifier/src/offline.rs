@@ -13,7 +13,7 @@ use crate::csvio::CsvReader;
 use crate::error::{CsvError, OfflineError};
 use crate::fmt::{class_label, push_prob, push_r2};
 use crate::hysteresis::Hysteresis;
-use crate::model::{Feature, Model};
+use crate::model::Model;
 
 /// Classifies every row of `input` into `out`; returns the number of rows.
 /// `bound`: the unknown bound on r²; `hold`: apply hysteresis and add a
@@ -29,8 +29,19 @@ pub fn classify_stream<R: BufRead, W: Write>(
 ) -> Result<u64, OfflineError> {
     let werr = |source| OfflineError::Write { path: output_name.to_owned(), source };
     let mut csv = CsvReader::new(input, input_name)?;
+    // each feature's column, or its fallback's in an older file
+    let used: Vec<&'static str> = model
+        .features()
+        .iter()
+        .map(|f| match f.fallback() {
+            Some(alt) if csv.column(f.column()).is_err() && csv.column(alt.column()).is_ok() => {
+                alt.column()
+            }
+            _ => f.column(),
+        })
+        .collect();
     let cols: Vec<usize> =
-        model.features().iter().map(|f| csv.column(f.column())).collect::<Result<_, CsvError>>()?;
+        used.iter().map(|name| csv.column(name)).collect::<Result<_, CsvError>>()?;
     let n = model.n_classes();
     let mut line: Vec<u8> = Vec::with_capacity(256);
     line.extend_from_slice(b"class");
@@ -38,8 +49,8 @@ pub fn classify_stream<R: BufRead, W: Write>(
         let _ = write!(line, ",p{i}");
     }
     line.extend_from_slice(b",map_class,nearest_class,min_mahalanobis2");
-    for f in model.features() {
-        let _ = write!(line, ",{}", f.column());
+    for name in &used {
+        let _ = write!(line, ",{name}");
     }
     if hold.is_some() {
         line.extend_from_slice(b",reported_class");
@@ -53,13 +64,7 @@ pub fn classify_stream<R: BufRead, W: Write>(
         for (k, &c) in cols.iter().enumerate() {
             x[k] = csv.number(c)?;
         }
-        let (r, ke) = match model.features() {
-            [Feature::R] => (x[0], 0.0),
-            [Feature::Ke] => (0.0, x[0]),
-            [Feature::R, Feature::Ke] => (x[0], x[1]),
-            _ => (x[1], x[0]),
-        };
-        let c = model.classify(r, ke);
+        let c = model.classify_values(&x, &[0.0; 2]);
         let instant = c.instant_class(bound);
         line.clear();
         let _ = write!(line, "{}", class_label(instant));

@@ -285,6 +285,7 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     let mut core = Core {
         diagnoser: Diagnoser::new(model.clone(), settings.unknown_bound, settings.hold)
             .with_staleness(settings.stale_after_ms, settings.period_ms)
+            .with_credibility(settings.credible_posterior, settings.settle_ms, settings.period_ms)
             .with_prior(prior),
         class_names: (0..model.n_classes()).map(|i| model.class_name(i).to_owned()).collect(),
         counters: Counters::default(),

@@ -47,82 +47,157 @@ impl Moments {
     }
 }
 
+/// Per-class moments gathered from one or more estimate CSV files.
+#[derive(Debug, Clone)]
+pub struct Trainer {
+    features: Vec<Feature>,
+    acc: [Moments; MAX_CLASSES],
+    rows: u64,
+    skipped: u64,
+    files: Vec<String>,
+}
+
+impl Trainer {
+    /// Nothing gathered yet, for `features`.
+    pub fn new(features: &[Feature]) -> Self {
+        Self {
+            features: features.to_vec(),
+            acc: [Moments::default(); MAX_CLASSES],
+            rows: 0,
+            skipped: 0,
+            files: Vec::new(),
+        }
+    }
+
+    /// Rows whose features were not all finite (the estimate not yet
+    /// there), left out.
+    pub fn skipped(&self) -> u64 {
+        self.skipped
+    }
+
+    /// Adds the rows of a CSV with a `class` column (0–7) when `label` is
+    /// `None`, or all of them as class `label`; the first `skip_rows` data
+    /// rows are left out (the estimate's start).
+    pub fn add<R: BufRead>(
+        &mut self,
+        input: R,
+        file: &str,
+        label: Option<usize>,
+        skip_rows: u64,
+    ) -> Result<(), TrainError> {
+        let d = self.features.len();
+        let mut csv = CsvReader::new(input, file)?;
+        let class_col = match label {
+            None => Some(csv.column("class")?),
+            Some(_) => None,
+        };
+        let cols: Vec<usize> = self
+            .features
+            .iter()
+            .map(|f| csv.column(f.column()))
+            .collect::<Result<_, CsvError>>()?;
+        let mut seen = 0u64;
+        while csv.next_record()? {
+            seen += 1;
+            if seen <= skip_rows {
+                continue;
+            }
+            let class = match (label, class_col) {
+                (Some(c), _) => c,
+                (None, Some(col)) => {
+                    let text = csv.field(col)?;
+                    match text.parse::<usize>() {
+                        Ok(c) if c < MAX_CLASSES => c,
+                        _ => {
+                            return Err(csv
+                                .error(
+                                    col,
+                                    format!("{text:?} is not a class number 0–{}", MAX_CLASSES - 1),
+                                )
+                                .into());
+                        }
+                    }
+                }
+                (None, None) => unreachable!("a class column without a label"),
+            };
+            let mut x = [0.0; 2];
+            let mut finite = true;
+            for (k, &c) in cols.iter().enumerate() {
+                x[k] = csv.number(c)?;
+                finite &= x[k].is_finite();
+            }
+            if !finite {
+                self.skipped += 1;
+                continue;
+            }
+            self.acc[class].push(x, d);
+            self.rows += 1;
+        }
+        self.files.push(file.to_owned());
+        Ok(())
+    }
+
+    /// The model: the unbiased sample covariance (n − 1) per class.
+    pub fn model(&self, priors: Priors) -> Result<Model, TrainError> {
+        let d = self.features.len();
+        let file = self.files.join(", ");
+        let acc = &self.acc;
+        let rows = self.rows;
+        let n_classes = acc.iter().rposition(|m| m.n > 0).map_or(0, |i| i + 1);
+        if n_classes == 0 {
+            return Err(TrainError::Classes {
+                file: file.clone(),
+                message: "no labeled rows; give at least d + 1 rows per class".to_owned(),
+            });
+        }
+        for (i, m) in acc[..n_classes].iter().enumerate() {
+            if m.n < d as u64 + 1 {
+                return Err(TrainError::Classes {
+                    file: file.clone(),
+                    message: format!(
+                        "class {i} has {} row(s); a covariance of {d} feature(s) needs at least {} (classes are numbered 0..n−1 without gaps)",
+                        m.n,
+                        d + 1
+                    ),
+                });
+            }
+        }
+        let entries: Vec<ClassEntry> = acc[..n_classes]
+            .iter()
+            .map(|m| {
+                let dof = (m.n - 1) as f64;
+                // symmetrised against rounding in the Welford update
+                let cov: Vec<Vec<f64>> = (0..d)
+                    .map(|a| (0..d).map(|b| 0.5 * (m.m2[a][b] + m.m2[b][a]) / dof).collect())
+                    .collect();
+                ClassEntry {
+                    name: None,
+                    prior: Some(match priors {
+                        Priors::Equal => 1.0 / n_classes as f64,
+                        Priors::Frequency => m.n as f64 / rows as f64,
+                    }),
+                    mean: m.mean[..d].to_vec(),
+                    covariance: cov,
+                    samples: Some(m.n),
+                }
+            })
+            .collect();
+        Ok(Model::from_entries(&format!("trained from {file}"), &self.features, &entries)?)
+    }
+}
+
 /// Trains a model from a labeled estimates CSV: a `class` column (0–7)
-/// and the feature columns (`r_ohm`, `ke_v_per_rpm`). The covariance is
-/// the unbiased sample covariance (n − 1).
+/// and the feature columns (e.g. `r_ohm`, `ke_v_per_rpm`). The covariance
+/// is the unbiased sample covariance (n − 1).
 pub fn train_from_reader<R: BufRead>(
     input: R,
     file: &str,
     features: &[Feature],
     priors: Priors,
 ) -> Result<Model, TrainError> {
-    let d = features.len();
-    let mut csv = CsvReader::new(input, file)?;
-    let class_col = csv.column("class")?;
-    let cols: Vec<usize> =
-        features.iter().map(|f| csv.column(f.column())).collect::<Result<_, CsvError>>()?;
-    let mut acc = [Moments::default(); MAX_CLASSES];
-    let mut rows = 0u64;
-    while csv.next_record()? {
-        let label = csv.field(class_col)?;
-        let class = match label.parse::<usize>() {
-            Ok(c) if c < MAX_CLASSES => c,
-            _ => {
-                return Err(csv
-                    .error(
-                        class_col,
-                        format!("{label:?} is not a class number 0–{}", MAX_CLASSES - 1),
-                    )
-                    .into());
-            }
-        };
-        let mut x = [0.0; 2];
-        for (k, &c) in cols.iter().enumerate() {
-            x[k] = csv.number(c)?;
-        }
-        acc[class].push(x, d);
-        rows += 1;
-    }
-    let n_classes = acc.iter().rposition(|m| m.n > 0).map_or(0, |i| i + 1);
-    if n_classes == 0 {
-        return Err(TrainError::Classes {
-            file: file.to_owned(),
-            message: "no labeled rows; give at least d + 1 rows per class".to_owned(),
-        });
-    }
-    for (i, m) in acc[..n_classes].iter().enumerate() {
-        if m.n < d as u64 + 1 {
-            return Err(TrainError::Classes {
-                file: file.to_owned(),
-                message: format!(
-                    "class {i} has {} row(s); a covariance of {d} feature(s) needs at least {} (classes are numbered 0..n−1 without gaps)",
-                    m.n,
-                    d + 1
-                ),
-            });
-        }
-    }
-    let entries: Vec<ClassEntry> = acc[..n_classes]
-        .iter()
-        .map(|m| {
-            let dof = (m.n - 1) as f64;
-            // symmetrised against rounding in the Welford update
-            let cov: Vec<Vec<f64>> = (0..d)
-                .map(|a| (0..d).map(|b| 0.5 * (m.m2[a][b] + m.m2[b][a]) / dof).collect())
-                .collect();
-            ClassEntry {
-                name: None,
-                prior: Some(match priors {
-                    Priors::Equal => 1.0 / n_classes as f64,
-                    Priors::Frequency => m.n as f64 / rows as f64,
-                }),
-                mean: m.mean[..d].to_vec(),
-                covariance: cov,
-                samples: Some(m.n),
-            }
-        })
-        .collect();
-    Ok(Model::from_entries(&format!("trained from {file}"), features, &entries)?)
+    let mut t = Trainer::new(features);
+    t.add(input, file, None, 0)?;
+    t.model(priors)
 }
 
 /// [`train_from_reader`] on file `input`, the model written to `output`.

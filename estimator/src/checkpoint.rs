@@ -24,6 +24,10 @@ const MAGIC_PREFIX: &str = "fdi-estimator-checkpoint ";
 /// v̄ = R·ī + K_E·ω (SPEC §3). A checkpoint of another model is not resumed.
 pub const MODEL_ID: &str = "v=R*ibar+KE*rpm";
 
+/// The model with the thermal model: θ = [ΔR, K_E] of
+/// v̄ − R_coil(T̂)·ī = ΔR·ī + K_E·ω.
+pub const MODEL_ID_THERMAL: &str = "v-Rcoil(T)*ibar=dR*ibar+KE*rpm";
+
 /// What a checkpoint is valid for: it is resumed only by a run whose
 /// identity is the same (and whose λ is the checkpoint's). Anything else
 /// would silently resume another motor's state, or a state the frames of
@@ -121,11 +125,14 @@ pub enum CheckpointError {
 /// theta 2.1819e0 4.0123e-2
 /// p 1.2e-5 -3.4e-8 -3.4e-8 5.6e-10
 /// window 4.1e3 9.9e5 9.9e5 2.4e8
+/// winding_c 3.34e1
 /// fnv1a64 8c3f0a1b2c3d4e5f
 /// ```
 ///
 /// Numbers are Rust's shortest round-trip `{:e}` form, matrices row-major,
-/// `last_seq` is `none` before the first frame. The lines after the magic
+/// `last_seq` is `none` before the first frame, `winding_c` (the thermal
+/// model's T̂, °C) `none` without a thermal model; a file without the
+/// `winding_c` line (written before it existed) reads as `none`. The lines after the magic
 /// up to `params` are the [`Identity`] the state is valid for.
 /// [`Checkpoint::save`] writes
 /// a temporary file beside the target, fsyncs it, renames it over the
@@ -140,6 +147,8 @@ pub struct Checkpoint<const N: usize> {
     pub last_seq: Option<u64>,
     /// θ̂, P, window, lifetime update count.
     pub state: RlsState<N>,
+    /// The thermal model's winding temperature T̂ (°C), if it has one.
+    pub winding_c: Option<f64>,
 }
 
 use shared::storage::fnv1a64;
@@ -180,6 +189,12 @@ impl<const N: usize> Checkpoint<N> {
         write_values(out, "theta", self.state.theta.iter());
         write_values(out, "p", row_major(&self.state.p));
         write_values(out, "window", row_major(&self.state.window));
+        match self.winding_c {
+            Some(t) => {
+                let _ = writeln!(out, "winding_c {t:e}");
+            }
+            None => out.push_str("winding_c none\n"),
+        }
         let sum = fnv1a64(out.as_bytes());
         let _ = writeln!(out, "fnv1a64 {sum:016x}");
     }
@@ -273,8 +288,22 @@ impl<const N: usize> Checkpoint<N> {
         let theta = SVector::<f64, N>::from_iterator(values("theta", N)?);
         let p = SMatrix::<f64, N, N>::from_row_iterator(values("p", N * N)?);
         let window = SMatrix::<f64, N, N>::from_row_iterator(values("window", N * N)?);
+        let winding_c = match lines.next() {
+            None => None,
+            Some(l) => match l.strip_prefix("winding_c ") {
+                Some("none") => None,
+                Some(w) => {
+                    let t = number("winding_c", w)?;
+                    if !(t > -100.0 && t < 500.0) {
+                        return Err(invalid(format!("`winding_c` {t} °C is not a temperature")));
+                    }
+                    Some(t)
+                }
+                None => return Err(invalid(format!("expected a `winding_c` line, found `{l}`"))),
+            },
+        };
         if lines.next().is_some() {
-            return Err(invalid("unexpected lines after `window`".into()));
+            return Err(invalid("unexpected lines after `winding_c`".into()));
         }
         let state = RlsState { theta, p, window, lifetime_updates };
         // The same checks a resume makes, so that a loaded checkpoint resumes.
@@ -282,7 +311,7 @@ impl<const N: usize> Checkpoint<N> {
         if !(lambda > 0.0 && lambda <= 1.0) {
             return Err(invalid(format!("forgetting factor {lambda} is outside (0, 1]")));
         }
-        Ok((Self { forgetting_factor: lambda, last_seq, state }, identity))
+        Ok((Self { forgetting_factor: lambda, last_seq, state, winding_c }, identity))
     }
 
     /// Reads `path`: `Ok(None)` if there is no such file.
@@ -437,7 +466,27 @@ mod tests {
                 window: Matrix2::new(4.1e3, 9.9e5, 9.9e5, 2.4e8),
                 lifetime_updates: 987_654,
             },
+            winding_c: Some(33.41),
         }
+    }
+
+    #[test]
+    fn winding_temperature_round_trips_and_an_older_file_without_it_reads_as_none() {
+        let cp = sample();
+        let text = cp.encode(&id());
+        assert!(text.contains("\nwinding_c 3.341e1\n"), "{text}");
+        let none = Checkpoint { winding_c: None, ..cp };
+        let (back, _) = Checkpoint::<2>::decode(Path::new("x"), &none.encode(&id())).unwrap();
+        assert_eq!(back.winding_c, None);
+        // the line dropped and the checksum made again: a file of before
+        let body: String = text
+            .lines()
+            .filter(|l| !l.starts_with("winding_c") && !l.starts_with("fnv1a64"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let old = format!("{body}fnv1a64 {:016x}\n", fnv1a64(body.as_bytes()));
+        let (back, _) = Checkpoint::<2>::decode(Path::new("x"), &old).unwrap();
+        assert_eq!((back.winding_c, back.state), (None, cp.state));
     }
 
     fn id() -> Identity {

@@ -6,6 +6,12 @@
 //! ```toml
 //! [motor]
 //! v_supply = 24.0              # V
+//! thermal_model = true         # take the coil's heating out of R̂ by the winding's thermal model
+//! coil_r20_ohm = 2.0793        # the healthy coil's R at 20 °C (Ω), 2/3 (R1+R2+R3)
+//! thermal_resistance_k_per_w = 6.0
+//! thermal_tau_s = 150.0
+//! ambient_c = 25.0
+//! ke_nominal_v_per_rpm = 0.0295   # the motor's K_E: R̂ is normalised to it against the supply's error
 //!
 //! [estimator]
 //! forgetting_factor = 0.9999   # λ
@@ -20,6 +26,12 @@
 //! deadline_tolerance_ms = 10   # a frame later than period + this is a miss
 //! # checkpoint = "estimator.ckpt"   # relative to the state directory; default: estimator.ckpt there
 //! checkpoint_interval_ms = 5000
+//! change_threshold = 18.0      # CUSUM h on the electrical innovations (σ); 0: off
+//! change_drift = 0.5           # CUSUM k (σ)
+//! change_baseline_frames = 250 # the innovations' baseline time constant
+//! change_holdoff_frames = 50   # no test while the estimate re-converges
+//! load_change_threshold = 18.0 # CUSUM h on the motor current (σ); 0: off
+//! load_memory_frames = 500.0   # memory of the mean current Ī
 //!
 //! [estimator.realtime]
 //! # cpu = 1
@@ -34,8 +46,10 @@ use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 use shared::{ConfigError, ConfigFile, Realtime};
 
+use crate::change::DetectorSettings;
 use crate::model::{ModelSettings, SettingsError};
 use crate::rls::RlsSettings;
+use crate::thermal::ThermalSettings;
 
 /// `[motor]`: facts of the motor not on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -43,11 +57,32 @@ use crate::rls::RlsSettings;
 pub struct MotorConfig {
     /// Supply voltage V_supply (V). By default, 24.
     pub v_supply: f64,
+    /// Refer R̂ to 20 °C through the winding's thermal model. By default, true.
+    pub thermal_model: bool,
+    /// The healthy coil's equivalent R at 20 °C (Ω). By default, 2.0793.
+    pub coil_r20_ohm: f64,
+    /// Thermal resistance winding → ambient (K/W). By default, 6.0.
+    pub thermal_resistance_k_per_w: f64,
+    /// Thermal time constant (s). By default, 150.
+    pub thermal_tau_s: f64,
+    /// Ambient temperature (°C). By default, 25.
+    pub ambient_c: f64,
+    /// The motor's K_E (V/rpm), which R̂ is normalised to. By default, 0.0295.
+    pub ke_nominal_v_per_rpm: f64,
 }
 
 impl Default for MotorConfig {
     fn default() -> Self {
-        Self { v_supply: ModelSettings::default().v_supply }
+        let t = ThermalSettings::default();
+        Self {
+            v_supply: ModelSettings::default().v_supply,
+            thermal_model: true,
+            coil_r20_ohm: t.coil_r20_ohm,
+            thermal_resistance_k_per_w: t.resistance_k_per_w,
+            thermal_tau_s: t.tau_s,
+            ambient_c: t.ambient_c,
+            ke_nominal_v_per_rpm: ModelSettings::default().ke_nominal_v_per_rpm,
+        }
     }
 }
 
@@ -81,6 +116,19 @@ pub struct EstimatorConfig {
     pub checkpoint: Option<PathBuf>,
     /// Checkpoint interval (ms). By default, 5000.
     pub checkpoint_interval_ms: u64,
+    /// CUSUM threshold h on the electrical innovations (σ); 0 turns
+    /// detection off. By default, 18.
+    pub change_threshold: f64,
+    /// CUSUM drift k (σ), both channels. By default, 0.5.
+    pub change_drift: f64,
+    /// Time constant of the innovations' baseline (frames). By default, 250.
+    pub change_baseline_frames: f64,
+    /// Frames without a test after a change. By default, 50.
+    pub change_holdoff_frames: u32,
+    /// CUSUM threshold h on the motor current (σ); 0 turns it off. By default, 18.
+    pub load_change_threshold: f64,
+    /// Memory of the mean current Ī (frames). By default, 500.
+    pub load_memory_frames: f64,
     /// `[estimator.realtime]`. By default, nothing asked.
     pub realtime: Realtime,
 }
@@ -101,6 +149,12 @@ impl Default for EstimatorConfig {
             deadline_tolerance_ms: 10,
             checkpoint: None,
             checkpoint_interval_ms: 5000,
+            change_threshold: DetectorSettings::default().threshold,
+            change_drift: DetectorSettings::default().drift,
+            change_baseline_frames: DetectorSettings::default().baseline_frames,
+            change_holdoff_frames: DetectorSettings::default().holdoff_frames,
+            load_change_threshold: DetectorSettings::default().threshold,
+            load_memory_frames: ModelSettings::default().load_memory_frames,
             realtime: Realtime::default(),
         }
     }
@@ -143,7 +197,29 @@ impl Config {
 
     /// The process-model settings.
     pub fn model(&self) -> ModelSettings {
-        ModelSettings { v_supply: self.motor.v_supply, pwm_min: self.estimator.pwm_min }
+        let (e, m) = (&self.estimator, &self.motor);
+        let change = DetectorSettings {
+            drift: e.change_drift,
+            threshold: e.change_threshold,
+            baseline_frames: e.change_baseline_frames,
+            holdoff_frames: e.change_holdoff_frames,
+            ..DetectorSettings::default()
+        };
+        ModelSettings {
+            v_supply: m.v_supply,
+            pwm_min: e.pwm_min,
+            period_s: e.period_ms as f64 / 1000.0,
+            thermal: m.thermal_model.then_some(ThermalSettings {
+                coil_r20_ohm: m.coil_r20_ohm,
+                resistance_k_per_w: m.thermal_resistance_k_per_w,
+                tau_s: m.thermal_tau_s,
+                ambient_c: m.ambient_c,
+            }),
+            change,
+            load_change: DetectorSettings { threshold: e.load_change_threshold, ..change },
+            load_memory_frames: e.load_memory_frames,
+            ke_nominal_v_per_rpm: m.ke_nominal_v_per_rpm,
+        }
     }
 
     /// Period, deadline tolerance and checkpoint interval.

@@ -23,15 +23,19 @@
 //! per frame.
 #![warn(missing_docs)]
 
+mod change;
 mod checkpoint;
 mod config;
 mod model;
 mod replay;
 mod rls;
 mod run;
+mod thermal;
 
+pub use change::{ChangeDetector, DetectorSettings, Innovations, Verdict};
 pub use checkpoint::{
-    Checkpoint, CheckpointError, CheckpointWriter, Identity, MODEL_ID, temporary_path, write_atomic,
+    Checkpoint, CheckpointError, CheckpointWriter, Identity, MODEL_ID, MODEL_ID_THERMAL,
+    temporary_path, write_atomic,
 };
 pub use config::{Config, EstimatorConfig, MotorConfig, Timing};
 pub use model::{ModelSettings, MotorEstimator, Observation, SettingsError};
@@ -41,3 +45,4 @@ pub use rls::{
     UpdateReport,
 };
 pub use run::{RunError, RunOptions, RunSummary, resume_or_fresh, run};
+pub use thermal::{COPPER_ALPHA_PER_K, REFERENCE_C, ThermalModel, ThermalSettings, heating_factor};

@@ -1,14 +1,49 @@
 //! The motor's process model (SPEC §3) around an [`Rls<2>`]: frames in,
 //! [`Estimate`]s out, with the frame-level counters.
 //!
-//! v̄ = R·ī + K_E·ω, with v̄ = pwm·V_supply, ī = i_b / pwm and ω in rpm:
-//! θ = [R, K_E], φ = [ī, ω], y = v̄ (paper eq. 1–4).
+//! Two channels, each an RLS with a [`ChangeDetector`] on its innovations:
+//!
+//! - **electrical**: v̄ = R·ī + K_E·ω (paper eq. 1–4), with v̄ = pwm·V_supply,
+//!   ī = i_b / pwm and ω in rpm. With the thermal model (the default) R is
+//!   written R_coil(T̂) + ΔR: the coil's configured resistance at the
+//!   winding temperature T̂, R_coil(T̂) = R₂₀,coil·(1 + α(T̂ − 20 °C)), plus an
+//!   excess ΔR that does not heat with it (a bad joint, a cable, the paper's
+//!   resistor on a phase). The known part moves to the left:
+//!   y = v̄ − R_coil(T̂)·ī, θ = [ΔR, K_E], φ = [ī, ω]; so the estimate stays
+//!   put while the winding heats or cools, and only a change of the motor
+//!   itself moves it. Without it, y = v̄, θ = [R, K_E].
+//! - **load**: the mean motor current Ī, the RLS of y = ī on φ = 1 with a
+//!   memory of `[estimator] load_memory_frames`. At a speed set-point the
+//!   drive's loop makes the mean current carry the load torque
+//!   (J dω/dt = K_T ī − T_c − B ω − T_L averages to K_T Ī = T_c + B ω + T_L),
+//!   so a load shows in Ī within a mechanical time constant, where it moves
+//!   R̂ only by heating, over minutes.
+//!
+//! When a channel's detector fires, that channel's P is reset to P0 and
+//! its estimate re-converges from the frames after the change (in about a
+//! second), then goes on with the long memory (λ) and the paper's precision.
 
-use nalgebra::Vector2;
+use nalgebra::{Vector1, Vector2};
 use shared::{Estimate, EstimatorCounters, Frame};
 
+use crate::change::{ChangeDetector, DetectorSettings};
 use crate::checkpoint::Checkpoint;
 use crate::rls::{Outcome, Rls, RlsSettings, RlsSettingsError, RlsStateError};
+use crate::thermal::{ThermalModel, ThermalSettings};
+
+/// Usable frames over which the winding's starting temperature is taken as
+/// the steady state of their mean ī² (the motor is assumed to have been
+/// running at this load; board-sim starts that way). 3 s.
+const THERMAL_START_FRAMES: u32 = 150;
+
+/// How the first [`THERMAL_START_FRAMES`] are taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum ThermalStart {
+    /// T̂ is the steady state of the mean ī² so far.
+    Starting { i2_sum: f64, n: u32 },
+    /// T̂ runs on its own.
+    Done,
+}
 
 /// Facts of the motor and the frame stream that the model needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,11 +53,38 @@ pub struct ModelSettings {
     /// Frames with a duty below this are skipped and counted (ī = i_b/pwm is
     /// meaningless near pwm = 0). By default, 0.05.
     pub pwm_min: f64,
+    /// Frame period (s), for the thermal model's time step. By default, 0.02.
+    pub period_s: f64,
+    /// The winding's thermal model; `None` estimates the hot R directly
+    /// (and `r20_ohm`, `winding_c` are NaN). By default, on with
+    /// [`ThermalSettings::default`].
+    pub thermal: Option<ThermalSettings>,
+    /// Change detection on the electrical innovations. By default,
+    /// [`DetectorSettings::default`].
+    pub change: DetectorSettings,
+    /// Change detection on the motor current. By default,
+    /// [`DetectorSettings::default`].
+    pub load_change: DetectorSettings,
+    /// Memory of the mean current Ī (frames): λ = 1 − 1/this. By default,
+    /// 500 (10 s).
+    pub load_memory_frames: f64,
+    /// The motor's K_E (V/rpm) that the normalised features refer to
+    /// (R̂ · K_E,nominal / K̂_E). By default, 0.0295 (board-sim's paper motor).
+    pub ke_nominal_v_per_rpm: f64,
 }
 
 impl Default for ModelSettings {
     fn default() -> Self {
-        Self { v_supply: 24.0, pwm_min: 0.05 }
+        Self {
+            v_supply: 24.0,
+            pwm_min: 0.05,
+            period_s: 0.02,
+            thermal: Some(ThermalSettings::default()),
+            change: DetectorSettings::default(),
+            load_change: DetectorSettings::default(),
+            load_memory_frames: 500.0,
+            ke_nominal_v_per_rpm: 0.0295,
+        }
     }
 }
 
@@ -44,6 +106,9 @@ pub enum SettingsError {
     /// A realtime wish no machine can grant.
     #[error("{0}")]
     Realtime(String),
+    /// Another bad value; the text names the key.
+    #[error("{0}")]
+    Other(String),
 }
 
 impl ModelSettings {
@@ -54,6 +119,23 @@ impl ModelSettings {
         }
         if !(self.pwm_min >= 0.0 && self.pwm_min < 1.0) {
             return Err(SettingsError::PwmMin(self.pwm_min));
+        }
+        if let Some(t) = &self.thermal {
+            t.check().map_err(SettingsError::Other)?;
+        }
+        self.change.check("change_").map_err(SettingsError::Other)?;
+        self.load_change.check("load_change_").map_err(SettingsError::Other)?;
+        if !(self.ke_nominal_v_per_rpm > 0.0 && self.ke_nominal_v_per_rpm.is_finite()) {
+            return Err(SettingsError::Other(format!(
+                "[motor] ke_nominal_v_per_rpm = {}: give the motor's back-EMF constant in V/rpm (> 0), e.g. 0.0295",
+                self.ke_nominal_v_per_rpm
+            )));
+        }
+        if !(self.load_memory_frames >= 1.0 && self.load_memory_frames.is_finite()) {
+            return Err(SettingsError::Other(format!(
+                "[estimator] load_memory_frames = {}: give at least 1 frame, e.g. 500",
+                self.load_memory_frames
+            )));
         }
         Ok(())
     }
@@ -79,11 +161,17 @@ impl From<&Frame> for Observation {
 }
 
 /// R and K_E from the frame stream: [`Rls<2>`] plus the process model,
-/// sequence tracking and the published [`EstimatorCounters`].
+/// the thermal model, the load channel, change detection, sequence
+/// tracking and the published [`EstimatorCounters`].
 #[derive(Debug, Clone)]
 pub struct MotorEstimator {
     rls: Rls<2>,
+    load: Rls<1>,
     model: ModelSettings,
+    thermal: Option<ThermalModel>,
+    thermal_start: ThermalStart,
+    electrical_change: ChangeDetector,
+    load_change: ChangeDetector,
     counters: EstimatorCounters,
     next_seq: Option<u64>,
     generation: u64,
@@ -93,8 +181,18 @@ impl MotorEstimator {
     /// A fresh estimator at θ0, P0.
     pub fn new(rls: RlsSettings<2>, model: ModelSettings) -> Result<Self, SettingsError> {
         model.validate()?;
+        let load = RlsSettings::<1> {
+            forgetting_factor: 1.0 - 1.0 / model.load_memory_frames,
+            p0_diag: Vector1::new(100.0),
+            ..RlsSettings::unguarded()
+        };
         Ok(Self {
             rls: Rls::new(rls)?,
+            load: Rls::new(load)?,
+            thermal: model.thermal.map(ThermalModel::new),
+            thermal_start: ThermalStart::Starting { i2_sum: 0.0, n: 0 },
+            electrical_change: ChangeDetector::new(model.change),
+            load_change: ChangeDetector::new(model.load_change),
             model,
             counters: EstimatorCounters::default(),
             next_seq: None,
@@ -102,17 +200,43 @@ impl MotorEstimator {
         })
     }
 
-    /// Processes one frame: counts it, updates θ̂ if it is usable, and says
-    /// what was done. `stamps` and `estimate_published_ns` are left for the
-    /// caller ([`MotorEstimator::on_frame`] copies the frame's). Allocates
-    /// nothing.
+    /// R_coil(T̂): the coil's resistance at the winding's temperature (0
+    /// without the thermal model, when θ₁ is the whole R).
+    fn coil_hot(&self) -> f64 {
+        self.thermal.as_ref().map_or(0.0, |t| t.coil_r20_ohm() * t.factor())
+    }
+
+    /// Steps the thermal model over `frames` periods with the current `ibar`
+    /// (the coil's own heat, ī² R_coil(T̂)).
+    fn step_thermal(&mut self, ibar: f64, frames: u64) {
+        let coil = self.coil_hot();
+        let Some(t) = self.thermal.as_mut() else { return };
+        match &mut self.thermal_start {
+            ThermalStart::Starting { i2_sum, n } => {
+                *i2_sum += ibar * ibar;
+                *n += 1;
+                t.set(t.steady_state_for_r20(*i2_sum / f64::from(*n), t.coil_r20_ohm()));
+                if *n >= THERMAL_START_FRAMES {
+                    self.thermal_start = ThermalStart::Done;
+                }
+            }
+            ThermalStart::Done => t.step(ibar * ibar, coil, self.model.period_s * frames as f64),
+        }
+    }
+
+    /// Processes one frame: counts it, updates θ̂ and Ī if it is usable,
+    /// tests both for a change, steps the thermal model, and says what was
+    /// done. `stamps` and `estimate_published_ns` are left for the caller
+    /// ([`MotorEstimator::on_frame`] copies the frame's). Allocates nothing.
     pub fn step(&mut self, obs: Observation) -> Estimate {
         self.counters.frames += 1;
         self.generation += 1;
+        let mut periods = 1;
         match self.next_seq {
             Some(next) if obs.seq > next => {
                 self.counters.lost_frames =
                     self.counters.lost_frames.saturating_add(obs.seq - next);
+                periods += (obs.seq - next).min(1_000_000);
             }
             Some(next) if obs.seq < next => {
                 tracing::info!(
@@ -129,15 +253,48 @@ impl MotorEstimator {
         if obs.pwm.is_nan() || obs.pwm < self.model.pwm_min || obs.pwm <= 0.0 {
             self.counters.skipped_low_pwm += 1;
             estimate.excitation = self.rls.excitation();
+            // not driven: no current, the winding cools
+            if self.thermal_start == ThermalStart::Done {
+                self.step_thermal(0.0, periods);
+            }
         } else {
-            let phi = Vector2::new(obs.ib_a / obs.pwm, obs.rpm);
-            let y = obs.pwm * self.model.v_supply;
+            let ibar = obs.ib_a / obs.pwm;
+            let phi = Vector2::new(ibar, obs.rpm);
+            let y = obs.pwm * self.model.v_supply - self.coil_hot() * ibar;
             let report = self.rls.update(&phi, y);
             estimate.prediction_error_v = report.prediction_error;
             estimate.excitation = report.excitation;
             estimate.updated = u8::from(report.outcome == Outcome::Updated);
             if report.outcome == Outcome::RejectedNonFinite {
                 tracing::warn!(seq = obs.seq, "frame with a non-finite value not used");
+            } else {
+                // The electrical test looks at the innovation along the
+                // current's swing about its mean, e·(ī − Ī)/σ_ī: an R change
+                // shifts e by ΔR·ī, so this keeps its signature ΔR·(ī − Ī)
+                // and drops what moves all of v̄ alike (the supply's wander,
+                // K_E). A bridge current at the sensor's floor (it reads no
+                // negative current) is censored: no evidence either way.
+                let i_sd = self.load_change.innovations().variance().sqrt();
+                if report.outcome == Outcome::Updated && obs.ib_a > 0.0 && i_sd > 0.0 {
+                    let swing = (ibar - self.load.theta()[0]) / i_sd;
+                    let change = &mut self.electrical_change;
+                    if change.observe(report.prediction_error, report.information, swing).alarm {
+                        self.rls.reset_covariance();
+                        self.counters.changes_detected += 1;
+                    }
+                }
+                let load = self.load.update(&Vector1::new(1.0), ibar);
+                if load.outcome == Outcome::Updated
+                    && self.load_change.observe(load.prediction_error, load.information, 1.0).alarm
+                {
+                    // a new operating point: the electrical estimate starts
+                    // over too, so that it does not mix the two (the frames'
+                    // small biases differ between them)
+                    self.load.reset_covariance();
+                    self.rls.reset_covariance();
+                    self.counters.load_changes_detected += 1;
+                }
+                self.step_thermal(ibar, periods);
             }
         }
         let rls = self.rls.counters();
@@ -159,10 +316,72 @@ impl MotorEstimator {
     fn fill(&self, e: &mut Estimate) {
         let theta = self.rls.theta();
         let p = self.rls.covariance();
-        e.r_ohm = theta[0];
+        let coil = self.coil_hot();
+        e.r_ohm = coil + theta[0];
         e.ke_v_per_rpm = theta[1];
         e.p_diag = [p[(0, 0)], p[(1, 1)]];
         e.counters = self.counters;
+        // Cov θ̂ = σ² P for the noise variance σ² of the innovations (not
+        // known until a few have been seen: NaN, "not yet" to the classifier)
+        let sigma2 = known_variance(self.electrical_change.innovations());
+        e.r_var = sigma2 * p[(0, 0)];
+        e.ke_var = sigma2 * p[(1, 1)];
+        // the supply's error scales R̂ and K̂_E alike: R̂ · K_E,nominal / K̂_E,
+        // its variance to first order in both
+        let ke = theta[1];
+        let norm = self.model.ke_nominal_v_per_rpm / ke;
+        e.r_norm_ohm = e.r_ohm * norm;
+        e.r_norm_var = norm * norm * (e.r_var + e.r_ohm * e.r_ohm * e.ke_var / (ke * ke));
+        // at 20 °C: the coil's R₂₀ plus the excess (which does not heat);
+        // none until the winding's starting temperature is known
+        match (&self.thermal, self.thermal_start) {
+            (Some(t), ThermalStart::Done) => {
+                let r20 = t.coil_r20_ohm();
+                e.r20_ohm = r20 + theta[0];
+                e.r20_var = e.r_var;
+                e.r20_norm_ohm = r20 + (e.r_norm_ohm - coil);
+                e.r20_norm_var = e.r_norm_var;
+                e.winding_c = t.winding_c();
+            }
+            _ => {
+                e.r20_ohm = f64::NAN;
+                e.r20_var = f64::NAN;
+                e.r20_norm_ohm = f64::NAN;
+                e.r20_norm_var = f64::NAN;
+                e.winding_c = f64::NAN;
+            }
+        }
+        e.i_mean_a = self.load.theta()[0];
+        e.i_mean_var =
+            known_variance(self.load_change.innovations()) * self.load.covariance()[(0, 0)];
+        e.noise_sd_v = sigma2.sqrt();
+        e.change_level = [self.electrical_change.level(), self.load_change.level()];
+        e.since_change = self.electrical_change.since_change().min(self.load_change.since_change());
+    }
+
+    /// The model's identity for checkpoints: θ₁ is ΔR with the thermal
+    /// model, R without it.
+    pub fn model_id(&self) -> &'static str {
+        if self.thermal.is_some() {
+            crate::checkpoint::MODEL_ID_THERMAL
+        } else {
+            crate::checkpoint::MODEL_ID
+        }
+    }
+
+    /// The electrical channel's change detector.
+    pub fn electrical_change(&self) -> &ChangeDetector {
+        &self.electrical_change
+    }
+
+    /// The current channel's change detector.
+    pub fn load_change(&self) -> &ChangeDetector {
+        &self.load_change
+    }
+
+    /// The thermal model, if on.
+    pub fn thermal(&self) -> Option<&ThermalModel> {
+        self.thermal.as_ref()
     }
 
     /// Counts a period whose frame did not arrive by its deadline.
@@ -173,6 +392,7 @@ impl MotorEstimator {
     /// Sets P back to P0 (on command).
     pub fn reset_covariance(&mut self) {
         self.rls.reset_covariance();
+        self.load.reset_covariance();
         self.counters.covariance_resets = self.rls.counters().covariance_resets;
         self.generation += 1;
     }
@@ -204,25 +424,43 @@ impl MotorEstimator {
             forgetting_factor: self.rls.settings().forgetting_factor,
             last_seq: self.next_seq.map(|s| s.saturating_sub(1)),
             state: self.rls.state(),
+            // during the start too: θ₁ was fitted against this T̂
+            winding_c: self.thermal.as_ref().map(ThermalModel::winding_c),
         }
     }
 
-    /// Resumes θ̂, P and the excitation window from `cp`. Counters start from
+    /// Resumes θ̂, P, the excitation window and the winding temperature from `cp`. Counters start from
     /// zero, and the first frame after it opens a new sequence (no gap is
     /// counted across a restart).
     pub fn resume(&mut self, cp: &Checkpoint<2>) -> Result<(), RlsStateError> {
         self.rls.restore(&cp.state)?;
+        // the winding as it was; without it, the start takes the steady
+        // state of the first frames' current as on a fresh start
+        if let (Some(t), Some(c)) = (self.thermal.as_mut(), cp.winding_c) {
+            t.set(c);
+            self.thermal_start = ThermalStart::Done;
+        }
         self.generation += 1;
         Ok(())
     }
+}
+
+/// Innovations seen before their variance counts as known.
+const MIN_INNOVATIONS: f64 = 10.0;
+
+/// The innovations' variance σ², or NaN while fewer than [`MIN_INNOVATIONS`] are in it.
+fn known_variance(i: &crate::change::Innovations) -> f64 {
+    if i.samples() >= MIN_INNOVATIONS { i.variance() } else { f64::NAN }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    /// The paper's recursion alone: synthetic frames have no heating.
     fn sut() -> MotorEstimator {
-        MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap()
+        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
+        MotorEstimator::new(RlsSettings::default(), model).unwrap()
     }
 
     /// A consistent observation for R = 2.2 Ω, K_E = 0.04 V/rpm at 24 V.

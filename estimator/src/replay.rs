@@ -18,8 +18,8 @@ pub const INPUT_HEADER: &str = "seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm";
 
 /// The header replay writes: θ̂, the diagonal of P, the a-priori prediction
 /// error (V), the excitation measure and whether the row updated θ̂.
-pub const OUTPUT_HEADER: &str =
-    "seq,r_ohm,ke_v_per_rpm,p_rr,p_kk,prediction_error_v,excitation,updated";
+pub const OUTPUT_HEADER: &str = "seq,r_ohm,ke_v_per_rpm,p_rr,p_kk,prediction_error_v,excitation,updated,\
+r20_ohm,r20_norm_ohm,i_mean_a,winding_c,r_var,r20_var,r20_norm_var,ke_var,i_mean_var,since_change,changes";
 
 /// A replay that cannot go on; each names the file and, for bad data, the
 /// line (1 = header) and column (1-based).
@@ -249,7 +249,29 @@ pub fn replay<R: BufRead, W: Write>(
             text.push(b',');
             text.extend_from_slice(floats.format(v).as_bytes());
         }
-        text.extend_from_slice(if e.updated != 0 { b",1\n" } else { b",0\n" });
+        text.extend_from_slice(if e.updated != 0 { b",1" } else { b",0" });
+        for v in [
+            e.r20_ohm,
+            e.r20_norm_ohm,
+            e.i_mean_a,
+            e.winding_c,
+            e.r_var,
+            e.r20_var,
+            e.r20_norm_var,
+            e.ke_var,
+            e.i_mean_var,
+        ] {
+            text.push(b',');
+            text.extend_from_slice(floats.format(v).as_bytes());
+        }
+        text.push(b',');
+        if e.since_change != u64::MAX {
+            text.extend_from_slice(ints.format(e.since_change).as_bytes());
+        }
+        text.push(b',');
+        let changes = e.counters.changes_detected + e.counters.load_changes_detected;
+        text.extend_from_slice(ints.format(changes).as_bytes());
+        text.push(b'\n');
         output.write_all(&text).map_err(write_err)?;
         rows += 1;
     }
@@ -264,8 +286,8 @@ mod tests {
     use crate::rls::RlsSettings;
 
     fn run(input: &str) -> Result<(ReplaySummary, String), ReplayError> {
-        let mut est =
-            MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap();
+        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
+        let mut est = MotorEstimator::new(RlsSettings::default(), model).unwrap();
         let mut out = Vec::new();
         let s = replay(
             input.as_bytes(),

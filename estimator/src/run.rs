@@ -40,7 +40,12 @@ pub struct RunOptions {
 impl RunOptions {
     /// What this run's checkpoints are valid for.
     pub fn identity(&self) -> Identity {
-        Identity::new(&self.instance, self.config.motor.v_supply, &self.config.scaling)
+        let mut id =
+            Identity::new(&self.instance, self.config.motor.v_supply, &self.config.scaling);
+        if self.config.motor.thermal_model {
+            id.model = crate::checkpoint::MODEL_ID_THERMAL.to_owned();
+        }
+        id
     }
 }
 

@@ -100,7 +100,7 @@ pub struct Frame {
 /// The estimator's counters, cumulative since it started.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("fdi::v1::EstimatorCounters")]
+#[type_name("fdi::v2::EstimatorCounters")]
 pub struct EstimatorCounters {
     /// Frames received.
     pub frames: u64,
@@ -118,22 +118,32 @@ pub struct EstimatorCounters {
     pub covariance_resets: u64,
     /// Times P's trace was clamped to its bound.
     pub trace_clamps: u64,
+    /// Abrupt changes detected on the electrical innovations (each reset P).
+    pub changes_detected: u64,
+    /// Abrupt changes detected on the motor current (load) channel.
+    pub load_changes_detected: u64,
 }
 
 /// One RLS estimate per frame: `fdi/<instance>/estimates`.
+///
+/// Variances are of the estimate itself (σ̂² P, from the innovations'
+/// spread), not of the motor: the classifier adds them to each class's
+/// covariance (the predictive density N(μᵢ, Σᵢ + P̂)), so a fresh estimate
+/// after a change names no class until it has settled.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v1::Estimate")]
+#[type_name("fdi::v2::Estimate")]
 pub struct Estimate {
     /// The frame's sequence number.
     pub seq: u64,
     /// The frame's stamps plus `estimate_published_ns`.
     pub stamps: Stamps,
-    /// R̂ (Ω) (θ₁, paper eq. 2).
+    /// R̂ (Ω) at the winding's present temperature (θ₁ · (1 + α(T̂ − 20 °C)),
+    /// paper eq. 2's R).
     pub r_ohm: f64,
     /// K̂_E (V/rpm) (θ₂).
     pub ke_v_per_rpm: f64,
-    /// Diagonal of the covariance P.
+    /// Diagonal of the covariance P as the RLS keeps it (unscaled).
     pub p_diag: [f64; 2],
     /// A-priori prediction error y − φᵀθ̂ (V) (eq. 16's bracket).
     pub prediction_error_v: f64,
@@ -145,12 +155,45 @@ pub struct Estimate {
     pub _pad: [u8; 7],
     /// Counters so far.
     pub counters: EstimatorCounters,
+    /// R̂ referred to 20 °C by the thermal model (Ω) (θ₁); NaN without one.
+    pub r20_ohm: f64,
+    /// R̂ · K_E,nominal / K̂_E (Ω): the hot R̂ with the supply's error taken
+    /// out (see `r20_norm_ohm`); the paper model's feature.
+    pub r_norm_ohm: f64,
+    /// Variance of `r_norm_ohm` (Ω²).
+    pub r_norm_var: f64,
+    /// R̂ at 20 °C with the supply's error taken out (Ω): the coil's R₂₀
+    /// plus ΔR̂, normalised by K_E,nominal / K̂_E (an error in the assumed
+    /// V_supply scales R̂ and K̂_E alike, and K_E is the magnet's: no fault
+    /// class moves it); NaN without the thermal model.
+    pub r20_norm_ohm: f64,
+    /// Variance of `r20_norm_ohm` (Ω²).
+    pub r20_norm_var: f64,
+    /// Winding temperature T̂ of the thermal model (°C); NaN without one.
+    pub winding_c: f64,
+    /// Mean motor current Ī (A): the load at the speed set-point.
+    pub i_mean_a: f64,
+    /// Variance of `r_ohm` (Ω²).
+    pub r_var: f64,
+    /// Variance of `r20_ohm` (Ω²).
+    pub r20_var: f64,
+    /// Variance of `ke_v_per_rpm` ((V/rpm)²).
+    pub ke_var: f64,
+    /// Variance of `i_mean_a` (A²).
+    pub i_mean_var: f64,
+    /// Standard deviation of the electrical innovations σ̂ (V).
+    pub noise_sd_v: f64,
+    /// CUSUM level of the electrical and the current channel, 0–1 (1: a change).
+    pub change_level: [f64; 2],
+    /// Frames since the last detected change on either channel
+    /// (`u64::MAX` before the first): 0 on the frame that detected it.
+    pub since_change: u64,
 }
 
 /// One diagnosis per estimate: `fdi/<instance>/diagnosis`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v2::Diagnosis")]
+#[type_name("fdi::v3::Diagnosis")]
 pub struct Diagnosis {
     /// The frame's sequence number.
     pub seq: u64,
@@ -172,8 +215,26 @@ pub struct Diagnosis {
     pub _pad: [u8; 3],
     /// Posterior P(ωᵢ | x), paper eq. 20.
     pub posteriors: [f64; MAX_CLASSES],
-    /// Squared Mahalanobis distance r² to each class mean.
+    /// Squared Mahalanobis distance r² to each class mean (under Σᵢ + P̂).
     pub mahalanobis2: [f64; MAX_CLASSES],
+    /// The model's features as classified (entries past the model's
+    /// dimension are NaN).
+    pub features: [f64; 2],
+    /// The estimate's own standard deviation of each feature (√P̂): how
+    /// sure the estimate is.
+    pub feature_sd: [f64; 2],
+    /// R̂ normalised, at 20 °C (Ω) (the estimate's `r20_norm_ohm`).
+    pub r20_norm_ohm: f64,
+    /// Mean motor current Ī (A).
+    pub i_mean_a: f64,
+    /// Winding temperature of the thermal model (°C).
+    pub winding_c: f64,
+    /// The estimator's change detectors (electrical, current), 0–1.
+    pub change_level: [f64; 2],
+    /// Frames since the estimator last detected a change (`u64::MAX`: none yet).
+    pub since_change: u64,
+    /// Changes detected by the estimator so far (both channels).
+    pub changes: u64,
 }
 
 impl Diagnosis {

@@ -251,6 +251,8 @@ pub struct Demo {
     pub hlog: Vec<u8>,
     /// The PNG plots that were written (name, first bytes).
     pub plots: Vec<(String, Vec<u8>)>,
+    /// The classifier's `diagnosis.csv`.
+    pub log: String,
 }
 
 /// Runs `fdi demo --fast` on `scenario` and returns its timeline and summary.
@@ -259,8 +261,25 @@ pub fn demo_fast(tag: &str, scenario: &str, seed: u64) -> (Vec<Row>, String) {
     (d.rows, d.summary)
 }
 
+/// Runs `cmd` (named `what` in messages) to its end and returns its stdout;
+/// fails the test if it does not succeed.
+pub fn stdout_of_success(what: &str, cmd: Command) -> String {
+    use std::io::Read;
+    let mut p = Proc::spawn(what, cmd);
+    let mut out = String::new();
+    p.child.stdout.take().expect("stdout").read_to_string(&mut out).expect("reading its output");
+    let st = p.wait();
+    assert!(st.success(), "{what} failed ({st}):\n{out}");
+    out
+}
+
 /// Runs `fdi demo --fast` on `scenario`.
 pub fn demo(tag: &str, scenario: &str, seed: u64) -> Demo {
+    demo_with(tag, scenario, seed, &[])
+}
+
+/// Runs `fdi demo --fast` on `scenario` with `extra` arguments (e.g. `--config`).
+pub fn demo_with(tag: &str, scenario: &str, seed: u64, extra: &[&str]) -> Demo {
     let dir = TempDir::new(tag);
     let inst = instance(tag);
     let mut cmd = Command::new(bin("fdi"));
@@ -276,14 +295,10 @@ pub fn demo(tag: &str, scenario: &str, seed: u64) -> Demo {
         &seed.to_string(),
     ])
     .args(["--instance", &inst])
+    .args(extra)
     .arg("--out")
     .arg(dir.path());
-    let mut p = Proc::spawn("fdi demo", cmd);
-    let mut out = String::new();
-    use std::io::Read;
-    p.child.stdout.take().expect("stdout").read_to_string(&mut out).expect("reading fdi's output");
-    let st = p.wait();
-    assert!(st.success(), "fdi demo failed ({st}):\n{out}");
+    let out = stdout_of_success("fdi demo", cmd);
     let text = std::fs::read_to_string(dir.join("timeline.csv")).expect("timeline.csv");
     let rows = text
         .lines()
@@ -306,7 +321,8 @@ pub fn demo(tag: &str, scenario: &str, seed: u64) -> Demo {
             std::fs::read(dir.join(n)).ok().map(|b| (n.to_string(), b[..8.min(b.len())].to_vec()))
         })
         .collect();
-    Demo { rows, summary: out, hlog, plots }
+    let log = std::fs::read_to_string(dir.join("diagnosis.csv")).expect("diagnosis.csv");
+    Demo { rows, summary: out, hlog, plots, log }
 }
 
 /// Starts `name` (a workspace binary) with `args`, logs at warn.

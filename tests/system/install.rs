@@ -539,7 +539,7 @@ fn fdi_check_names_each_missing_piece() {
     // Everything there: exit 0, no FAIL.
     let (ok, fails, text) = fdi_check(&inst, &etc, &args, &env_ok, allowed);
     assert!(ok && fails.is_empty(), "baseline must pass:\n{text}");
-    assert!(text.contains("opens exclusively") && text.contains("model paper: loads"), "{text}");
+    assert!(text.contains("opens exclusively") && text.contains("model default: loads"), "{text}");
 
     // Fails, and every FAIL line is about the piece removed.
     let expect_only =

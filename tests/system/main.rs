@@ -4,6 +4,7 @@
 
 mod acquisition;
 mod board_sim;
+mod diagnosis;
 mod install;
 mod package;
 mod pipeline;

@@ -160,7 +160,8 @@ ber = 1e-3
 /// Issue 6's criteria for paper-1: class 0 from the end of start-up (under
 /// 60 s) until the first injection; each injected class first reported
 /// within 250 s, then on at least 99 % of the frames until the next; no other
-/// class than the one before and the one injected.
+/// class than the one before and the one injected ("changing" and
+/// "unknown" may come between them).
 fn check_paper_1_outcome(rows: &[Row], summary: &str) {
     let start: Vec<&Row> = rows.iter().filter(|r| r.t >= 60.0 && r.t < 300.0).collect();
     assert!(
@@ -176,10 +177,10 @@ fn check_paper_1_outcome(rows: &[Row], summary: &str) {
         );
         let steady: Vec<&Row> = rows.iter().filter(|r| r.t >= at + 250.0 && r.t < end).collect();
         assert!(share(&steady, injected) >= 0.99, "class {injected} not steady\n{summary}");
+        // "changing" (none) and "unknown" are allowed on the way (issue 11)
+        let allowed = [before, injected, shared::CLASS_NONE, shared::CLASS_UNKNOWN];
         assert!(
-            rows.iter()
-                .filter(|r| r.t >= at && r.t < end)
-                .all(|r| r.reported == before || r.reported == injected),
+            rows.iter().filter(|r| r.t >= at && r.t < end).all(|r| allowed.contains(&r.reported)),
             "other classes reported after {at} s\n{summary}"
         );
     }

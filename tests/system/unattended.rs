@@ -137,16 +137,24 @@ fn csv_rows(dir: &Path, stem: &str) -> Vec<Vec<String>> {
 /// read while it is written;
 /// `heartbeats`: also the stale rows made without an estimate (sample_ns 0).
 fn rows_of(dir: &Path, heartbeats: bool) -> Vec<Row> {
+    let header = family(dir, "diagnosis", "csv")
+        .last()
+        .map(|(_, text)| text.lines().next().unwrap_or_default().to_owned())
+        .unwrap_or_default();
+    let col = |name: &str| header.split(',').position(|h| h == name);
+    let (Some(state), Some(sample)) = (col("state"), col("sample_ns")) else {
+        return Vec::new();
+    };
     csv_rows_of(dir, "diagnosis", true)
         .into_iter()
-        .filter(|f| heartbeats || f[f.len() - 2] != "0")
+        .filter(|f| heartbeats || f[sample] != "0")
         .map(|f| {
             (
                 f[0].parse().unwrap(),
                 f[2].parse().unwrap(),
                 f[4].clone(),
-                f.last().unwrap().clone(),
-                f[f.len() - 2].parse().unwrap(),
+                f[state].clone(),
+                f[sample].parse().unwrap(),
             )
         })
         .collect()
@@ -547,7 +555,11 @@ fn a_full_disk_pauses_logging_but_never_the_diagnosis() {
     // Whole lines only, and logging came back after the disk was freed.
     let rows = csv_rows(&state, "diagnosis");
     assert!(!rows.is_empty(), "no diagnosis rows");
-    let sample_col = rows[0].len() - 2;
+    let header = family(&state, "diagnosis", "csv")
+        .last()
+        .map(|(_, t)| t.lines().next().unwrap_or_default().to_owned())
+        .unwrap_or_default();
+    let sample_col = header.split(',').position(|h| h == "sample_ns").expect("a sample_ns column");
     assert!(
         rows.iter().any(|r| r[sample_col].parse::<u64>().unwrap_or(0) > freed_ns),
         "no row after the disk was freed"

@@ -9,7 +9,7 @@ use rand_distr::{Distribution, StandardNormal};
 use shared::{FRAME_LEN, RawFrame, Scaling, Truth};
 
 use super::motor::{Drive, Motor};
-use super::profile::Profile;
+use super::profile::{FaultEffect, Profile};
 use super::scenario::Scenario;
 
 /// A maximal-length 9-bit PRBS (x⁹ + x⁵ + 1), period 511 bits.
@@ -119,12 +119,12 @@ impl Board {
     /// its steady state: the temperature held, the mean ī² measured over
     /// 20 s, the temperature solved for, three times.
     fn settle(&mut self) {
-        let class = self.scenario.class_at(0.0) as usize;
+        let effect = self.scenario.effect_at(0.0, &self.profile.faults);
         let frames = (30.0 / self.period_s) as u32;
         for _ in 0..3 {
             let mut i2 = 0.0;
             for _ in 0..frames {
-                self.advance(class, self.profile.supply_v, false);
+                self.advance(effect, self.profile.supply_v, false);
                 i2 += self.motor.state().i_a.powi(2);
                 self.next_duty();
             }
@@ -161,8 +161,7 @@ impl Board {
     }
 
     /// Integrates the motor over one period with the present duty.
-    fn advance(&mut self, class: usize, supply_v: f64, thermal: bool) {
-        let fault = self.profile.faults[class];
+    fn advance(&mut self, fault: FaultEffect, supply_v: f64, thermal: bool) {
         let drive = Drive {
             supply_v,
             duty: f64::from(self.duty_byte) / self.scaling.pwm_full_scale,
@@ -218,8 +217,8 @@ impl Board {
         self.ambient.step(&mut self.rng);
         let supply_v = self.profile.supply_v * (1.0 + supply_rel);
         if self.k > 0 {
-            let prev_class = self.scenario.class_at(t - self.period_s) as usize;
-            self.advance(prev_class, supply_v, true);
+            let prev = self.scenario.effect_at(t - self.period_s, &self.profile.faults);
+            self.advance(prev, supply_v, true);
         }
         let s = *self.motor.state();
         let duty = f64::from(self.duty_byte) / self.scaling.pwm_full_scale;
@@ -238,7 +237,7 @@ impl Board {
             pwm: self.duty_byte,
             rpm: self.scaling.rpm_byte(s.rpm() + gauss(noise.rpm_sigma)),
         };
-        let fault = self.profile.faults[class as usize];
+        let fault = self.scenario.effect_at(t, &self.profile.faults);
         let truth = Truth {
             seq: self.k,
             sample_ns: 0,

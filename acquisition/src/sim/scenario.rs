@@ -10,6 +10,8 @@
 //! [[fault]]
 //! at_s = 300.0
 //! class = 1
+//! # added_r_ohm = 0.08  # optional: this resistance (Ω) instead of the class's
+//! # load_nm = 0.1       # optional: this load torque (N·m) instead of the class's
 //! [[link]]             # bit_errors | drop | insert | silence | disconnect
 //! kind = "bit_errors"
 //! from_s = 100.0
@@ -25,7 +27,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-use super::profile::N_CLASSES;
+use super::profile::{FaultEffect, N_CLASSES};
 
 /// A fault class taking effect at a motor time.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -33,8 +35,31 @@ use super::profile::N_CLASSES;
 pub struct FaultStep {
     /// Motor time it starts (s).
     pub at_s: f64,
-    /// Class 0–4 (paper Table 2).
+    /// Class 0–4 (paper Table 2): the truth reported for it.
     pub class: u32,
+    /// Resistance added in series (Ω) instead of the class's: a fault the
+    /// classes do not know (between or beyond them).
+    #[serde(default)]
+    pub added_r_ohm: Option<f64>,
+    /// Load torque (N·m) instead of the class's.
+    #[serde(default)]
+    pub load_nm: Option<f64>,
+}
+
+impl FaultStep {
+    /// Class `class` from `at_s`, with the class's own effect.
+    pub fn class(at_s: f64, class: u32) -> Self {
+        Self { at_s, class, added_r_ohm: None, load_nm: None }
+    }
+
+    /// What it does to the motor, given the profile's class effects.
+    pub fn effect(&self, faults: &[FaultEffect; N_CLASSES]) -> FaultEffect {
+        let base = faults[(self.class as usize).min(N_CLASSES - 1)];
+        FaultEffect {
+            added_r_ohm: self.added_r_ohm.unwrap_or(base.added_r_ohm),
+            load_nm: self.load_nm.unwrap_or(base.load_nm),
+        }
+    }
 }
 
 /// What the link does.
@@ -154,7 +179,7 @@ impl Scenario {
         Some(Self {
             name: name.to_owned(),
             duration_s: 900.0,
-            faults: steps.iter().map(|&(at_s, class)| FaultStep { at_s, class }).collect(),
+            faults: steps.iter().map(|&(at_s, class)| FaultStep::class(at_s, class)).collect(),
             link: Vec::new(),
         })
     }
@@ -164,7 +189,7 @@ impl Scenario {
         Self {
             name: format!("class-{class}"),
             duration_s,
-            faults: vec![FaultStep { at_s: 0.0, class }],
+            faults: vec![FaultStep::class(0.0, class)],
             link: Vec::new(),
         }
     }
@@ -178,7 +203,7 @@ impl Scenario {
             return Err(self.invalid(format!("duration_s = {} must be positive", self.duration_s)));
         }
         if self.faults.is_empty() {
-            self.faults.push(FaultStep { at_s: 0.0, class: 0 });
+            self.faults.push(FaultStep::class(0.0, 0));
         }
         self.faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
         if self.faults[0].at_s != 0.0 {
@@ -187,6 +212,16 @@ impl Scenario {
         for f in &self.faults {
             if f.class as usize >= N_CLASSES {
                 return Err(self.invalid(format!("fault class {} is not one of 0–4", f.class)));
+            }
+            if f.added_r_ohm.is_some_and(|r| !(r.is_finite() && (0.0..=100.0).contains(&r))) {
+                return Err(
+                    self.invalid(format!("[[fault]] at {} s: added_r_ohm must be 0–100 Ω", f.at_s))
+                );
+            }
+            if f.load_nm.is_some_and(|l| !(l.is_finite() && (0.0..=10.0).contains(&l))) {
+                return Err(
+                    self.invalid(format!("[[fault]] at {} s: load_nm must be 0–10 N·m", f.at_s))
+                );
             }
         }
         for (i, l) in self.link.iter().enumerate() {
@@ -227,7 +262,17 @@ impl Scenario {
 
     /// The fault class at motor time `t`.
     pub fn class_at(&self, t: f64) -> u32 {
-        self.faults.iter().rev().find(|f| f.at_s <= t).map_or(0, |f| f.class)
+        self.step_at(t).map_or(0, |f| f.class)
+    }
+
+    /// The fault step in force at motor time `t`.
+    pub fn step_at(&self, t: f64) -> Option<&FaultStep> {
+        self.faults.iter().rev().find(|f| f.at_s <= t)
+    }
+
+    /// What the fault in force at `t` does, given the profile's class effects.
+    pub fn effect_at(&self, t: f64, faults: &[FaultEffect; N_CLASSES]) -> FaultEffect {
+        self.step_at(t).map_or(faults[0], |f| f.effect(faults))
     }
 }
 

@@ -28,7 +28,7 @@ pub fn render(frame: &mut Frame, m: &View, logs: &[String]) {
     let n = m.class_names.len() as u16;
     let area = frame.area();
     let [head, mid, charts, log] = Layout::vertical([
-        Constraint::Length(4),
+        Constraint::Length(5),
         Constraint::Length((n + 2).max(9)),
         Constraint::Min(6),
         // two log lines on a small terminal, three from 32 rows
@@ -78,7 +78,11 @@ fn render_head(frame: &mut Frame, area: Rect, m: &View) {
         m.hold
     );
     let lines = match &m.last {
-        None => vec![Line::raw("REPORTED  none yet: waiting for estimates"), Line::raw("")],
+        None => vec![
+            Line::raw("REPORTED  none yet: waiting for estimates"),
+            Line::raw(""),
+            Line::raw(""),
+        ],
         Some(d) => {
             let color = class_color(d.reported_class);
             let mut second = format!(
@@ -105,6 +109,14 @@ fn render_head(frame: &mut Frame, area: Rect, m: &View) {
                     ),
                 ]),
                 Line::raw(second),
+                Line::raw(format!(
+                    "certainty: p {:.4}   {}",
+                    d.posteriors[..(d.n_classes as usize).max(1)]
+                        .iter()
+                        .cloned()
+                        .fold(0.0, f64::max),
+                    super::change_text(d)
+                )),
             ]
         }
     };
@@ -195,7 +207,12 @@ fn render_latency(frame: &mut Frame, area: Rect, m: &View) {
 
 fn render_chart(frame: &mut Frame, area: Rect, m: &View, k: usize) {
     let data = &m.series[k];
-    let (name, unit, decimals) = if k == 0 { ("R̂", "Ω", 3) } else { ("K̂_E", "V/rpm", 5) };
+    let name = m.charted[k];
+    let (unit, decimals) = match name {
+        "ke_v_per_rpm" => ("V/rpm", 5),
+        "i_mean_a" => ("A", 3),
+        _ => ("Ω", 3),
+    };
     let means: Vec<f64> = m.class_means.iter().map(|c| c[k]).filter(|v| v.is_finite()).collect();
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in data.iter().map(|p| p.1).chain(means.iter().copied()) {
@@ -281,6 +298,13 @@ mod tests {
                 n_classes: 5,
                 reported_class: 2,
                 instant_class: 2,
+                features: [2.4658, f64::NAN],
+                feature_sd: [0.0042, f64::NAN],
+                i_mean_a: 0.615,
+                winding_c: 33.4,
+                change_level: [0.12, 0.03],
+                since_change: 600 + k,
+                changes: 3,
                 ..Diagnosis::default()
             };
             d.posteriors[..5].copy_from_slice(&[0.0, 0.012, 0.987, 0.001, 0.0]);
@@ -304,6 +328,10 @@ mod tests {
         assert!(text.contains("p50 6.10"), "{text}");
         assert!(text.contains("[Ω] · last 10 min"), "{text}");
         assert!(text.contains("classifier started"), "{text}");
+        // the change state and how sure the estimate is
+        assert!(text.contains("certainty: p 0.9870"), "{text}");
+        assert!(text.contains("change 16.0 s ago (#3), level 0.12/0.03 | sd 0.0042"), "{text}");
+        assert!(text.contains("I 0.615 A T 33.4 °C"), "{text}");
         // the smallest usual terminal still shows class and posteriors
         let mut t = Terminal::new(TestBackend::new(80, 24)).unwrap();
         t.draw(|f| render(f, &view, &[])).unwrap();

@@ -171,12 +171,7 @@ impl Monitor {
             .map(|i| {
                 let c = model.class(i);
                 let mut m = [f64::NAN; 2];
-                for (k, f) in features.iter().enumerate() {
-                    m[match f {
-                        Feature::R => 0,
-                        Feature::Ke => 1,
-                    }] = c.mean[k];
-                }
+                m[..features.len()].copy_from_slice(&c.mean[..features.len()]);
                 m
             })
             .collect();
@@ -216,7 +211,9 @@ impl Monitor {
         } else {
             shared::monotonic_ns().saturating_sub(self.started_ns) as f64 / 1e9
         };
-        self.history.push(t, d.r_ohm, d.ke_v_per_rpm);
+        // the charts: the model's features (K̂_E beside a single one)
+        let second = if self.features.len() > 1 { d.features[1] } else { d.ke_v_per_rpm };
+        self.history.push(t, d.features[0], second);
         self.last = Some(*d);
         self.last_motor_time_s = motor_time_s;
         self.reported_for = reported_for;
@@ -272,6 +269,10 @@ impl Monitor {
             features: self.features.iter().map(|f| f.column()).collect(),
             class_names: self.class_names.clone(),
             class_means: self.class_means.clone(),
+            charted: [
+                self.features[0].column(),
+                self.features.get(1).map_or(Feature::Ke.column(), |f| f.column()),
+            ],
             bound: self.bound,
             hold: self.hold,
             last: self.last,
@@ -300,8 +301,10 @@ pub struct View {
     pub features: Vec<&'static str>,
     /// Class names.
     pub class_names: Vec<String>,
-    /// Class means of R̂ and K̂_E (NaN where the model has no such feature).
+    /// Class means of the two charted features (NaN where the model has none).
     pub class_means: Vec<[f64; 2]>,
+    /// The two charted features: the model's, K̂_E beside a single one.
+    pub charted: [&'static str; 2],
     /// Unknown bound on r².
     pub bound: f64,
     /// Hysteresis hold.
@@ -324,7 +327,7 @@ pub struct View {
     pub e2e: Percentiles,
     /// The classifier's own latency.
     pub own: Percentiles,
-    /// (s before now, value) of R̂ and K̂_E.
+    /// (s before now, value) of the charted features.
     pub series: [Vec<(f64, f64)>; 2],
     /// Chart span \[s\].
     pub span_s: f64,
@@ -357,8 +360,11 @@ impl View {
                 let r2 = d.mahalanobis2[..n].iter().cloned().fold(f64::INFINITY, f64::min);
                 let _ = write!(
                     s,
-                    " | R {:.4} Ω K_E {:.6} V/rpm r2min {:.2}",
-                    d.r_ohm, d.ke_v_per_rpm, r2
+                    " | R {:.4} Ω K_E {:.6} V/rpm r2min {:.2} | {}",
+                    d.r_ohm,
+                    d.ke_v_per_rpm,
+                    r2,
+                    change_text(d)
                 );
                 if self.last_motor_time_s.is_finite() {
                     let _ = write!(s, " t {:.1} s", self.last_motor_time_s);
@@ -383,6 +389,25 @@ impl View {
         }
         s
     }
+}
+
+/// The change state and how sure the estimate is, in words: `change 12.3 s
+/// ago (#3), level 0.05/0.01 | sd 0.0021 0.0150 | I 0.62 A T 33 °C`.
+pub fn change_text(d: &Diagnosis) -> String {
+    let since = if d.since_change == u64::MAX {
+        "no change yet".to_owned()
+    } else {
+        format!("change {:.1} s ago (#{})", d.since_change as f64 * 0.02, d.changes)
+    };
+    let mut s = format!(
+        "{since}, level {:.2}/{:.2} | sd {:.4}",
+        d.change_level[0], d.change_level[1], d.feature_sd[0]
+    );
+    if d.feature_sd[1].is_finite() {
+        s.push_str(&format!(" {:.4}", d.feature_sd[1]));
+    }
+    s.push_str(&format!(" | I {:.3} A T {:.1} °C", d.i_mean_a, d.winding_c));
+    s
 }
 
 /// Class `c` in words, from the class names.

@@ -27,6 +27,8 @@ fn estimate(seq: u64, r: f64) -> Estimate {
             diagnosis_published_ns: 0,
         },
         r_ohm: r,
+        r_norm_ohm: r,
+        since_change: u64::MAX,
         ke_v_per_rpm: 0.0296,
         updated: 1,
         ..Estimate::default()
@@ -45,6 +47,7 @@ fn diagnoses_every_estimate_logs_it_and_stops_on_sigterm() {
     let mut child = ChildGuard::spawn(
         bin()
             .args(["--instance", &instance, "--screen", "off", "--lossless", "--hold", "5"])
+            .args(["--model", "paper"])
             .arg("--log")
             .arg(&log)
             .stdout(Stdio::piped())
@@ -161,13 +164,14 @@ fn plain_lines_on_stdout_and_torn_log_repaired() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("diagnosis.csv");
     let header = classifier::diagnosis_log::header(5);
-    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1,ok";
+    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1,ok,2.06000,0.61000,33.40000,2.181900,0.002000,,,,0,0.010";
     std::fs::write(&log, format!("{header}\n{old_row}\n8,0.020,2.18")).unwrap();
     let node = shared::ipc::node("cls-test").unwrap();
     let estimates =
         Outlet::<Estimate>::open(&node, &instance, Topic::Estimates, Delivery::Lossless).unwrap();
     let mut child = ChildGuard::spawn(
         bin()
+            .args(["--model", "paper"])
             .args(["--instance", &instance, "--screen", "plain", "--hold", "1", "--log"])
             .arg(&log)
             .stdout(Stdio::piped())

@@ -3,7 +3,7 @@
 use std::fmt::Write as _;
 use std::process::Command;
 
-use crate::{BIN, TempDir, excited};
+use crate::{BIN, TempDir, excited, no_heating};
 
 fn run(args: &[&str]) -> (i32, String) {
     let out = Command::new(BIN)
@@ -29,8 +29,16 @@ fn replay_writes_one_estimate_per_frame() {
     let dir = TempDir::new("replay");
     let (input, output) = (dir.path("frames.csv"), dir.path("estimates.csv"));
     std::fs::write(&input, recording(2000)).unwrap();
-    let (code, stderr) =
-        run(&["replay", "--input", input.to_str().unwrap(), "--output", output.to_str().unwrap()]);
+    let config = no_heating(&dir);
+    let (code, stderr) = run(&[
+        "replay",
+        "--config",
+        config.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        output.to_str().unwrap(),
+    ]);
     assert_eq!(code, 0, "{stderr}");
     let text = std::fs::read_to_string(&output).unwrap();
     let mut lines = text.lines();

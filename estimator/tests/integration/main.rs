@@ -33,6 +33,14 @@ pub fn unique(tag: &str) -> String {
     format!("est-{tag}-{}-{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed))
 }
 
+/// A config without the thermal model: the synthetic motor of these tests
+/// has a constant R (no heating), which is the paper's recursion alone.
+pub fn no_heating(dir: &TempDir) -> PathBuf {
+    let path = dir.path("no-heating.toml");
+    std::fs::write(&path, "[motor]\nthermal_model = false\n").unwrap();
+    path
+}
+
 /// A fresh directory under the system temp dir, removed on drop.
 #[derive(Debug)]
 pub struct TempDir(pub PathBuf);

@@ -101,7 +101,10 @@ fn one_estimate_per_frame_converges_counts_and_resumes_after_sigterm() {
     let ckpt = dir.path("est.ckpt");
     let instance = unique("test");
     let rig = Rig::open(&instance);
+    let config = crate::no_heating(&dir);
     let args = [
+        "--config",
+        config.to_str().unwrap(),
         "--instance",
         &instance,
         "--lossless",
@@ -188,7 +191,16 @@ fn corrupt_checkpoint_is_warned_about_and_replaced() {
     std::fs::write(&ckpt, "fdi-estimator-checkpoint v2\nparams 2\ngarbage\n").unwrap();
     let instance = unique("test");
     let rig = Rig::open(&instance);
-    let args = ["--instance", &instance, "--lossless", "--checkpoint", ckpt.to_str().unwrap()];
+    let config = crate::no_heating(&dir);
+    let args = [
+        "--config",
+        config.to_str().unwrap(),
+        "--instance",
+        &instance,
+        "--lossless",
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+    ];
     let mut p = Proc::spawn(&args, &dir.path("stderr"));
     rig.handshake(excited(0), &p);
     let mut got = Vec::new();
