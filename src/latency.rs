@@ -112,7 +112,7 @@ mod tests {
         let s = Stamps {
             sample_ns: 0,
             first_byte_ns: 600_000,
-            last_byte_ns: 5_729_166,
+            last_byte_ns: shared::protocol::FRAME_WIRE_NS,
             frame_published_ns: 5_800_000,
             frame_received_ns: 5_900_000,
             estimate_published_ns: 5_950_000,

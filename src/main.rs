@@ -308,10 +308,11 @@ fn real_main() -> anyhow::Result<()> {
             let e2e = &r.latency.total[fdi::latency::E2E];
             if !e2e.is_empty() {
                 println!(
-                    "end to end / wire floor (5.729 ms): p50 {:.3}, p99 {:.3}, max {:.3}; deadline misses {} of {}",
-                    e2e.value_at_quantile(0.5) as f64 / 5_729_166.0,
-                    e2e.value_at_quantile(0.99) as f64 / 5_729_166.0,
-                    e2e.max() as f64 / 5_729_166.0,
+                    "end to end / wire floor ({:.3} ms): p50 {:.3}, p99 {:.3}, max {:.3}; deadline misses {} of {}",
+                    shared::protocol::FRAME_WIRE_NS as f64 / 1e6,
+                    e2e.value_at_quantile(0.5) as f64 / shared::protocol::FRAME_WIRE_NS as f64,
+                    e2e.value_at_quantile(0.99) as f64 / shared::protocol::FRAME_WIRE_NS as f64,
+                    e2e.max() as f64 / shared::protocol::FRAME_WIRE_NS as f64,
                     r.latency.deadline_misses,
                     e2e.len()
                 );

@@ -19,13 +19,7 @@ use crate::report::Record;
 use crate::stream::{Bucket, PlotData};
 
 /// Table 4 of the paper on R: mean (Ω) and variance (Ω²) per class.
-const TABLE_4: [(f64, f64); 5] = [
-    (2.1819, 8.6493e-4),
-    (2.3264, 6.4188e-4),
-    (2.4658, 1.3e-3),
-    (2.5920, 6.0077e-4),
-    (3.1124, 2.6e-3),
-];
+use shared::paper::TABLE4_R as TABLE_4;
 
 const CLASS_COLORS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
@@ -224,8 +218,9 @@ fn percentiles(path: &Path, latency: &Latency) -> PlotResult {
     c.draw_series(LineSeries::new([(0.0, 20.0), (4.0, 20.0)], RED.mix(0.6)))?
         .label("budget: 20 ms")
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED));
-    c.draw_series(LineSeries::new([(0.0, 5.729), (4.0, 5.729)], BLUE.mix(0.4)))?
-        .label("wire floor: 5.729 ms")
+    let floor_ms = shared::protocol::FRAME_WIRE_NS as f64 / 1e6;
+    c.draw_series(LineSeries::new([(0.0, floor_ms), (4.0, floor_ms)], BLUE.mix(0.4)))?
+        .label(format!("wire floor: {floor_ms:.3} ms"))
         .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE));
     for (k, (name, h)) in STAGES.iter().zip(&latency.total).enumerate() {
         if h.is_empty() || !(k == 0 || k == E2E || k == 2 || k == 4) {
@@ -299,7 +294,7 @@ mod tests {
                 records.push(r);
             }
             latency.record(&[
-                5_729_166,
+                shared::protocol::FRAME_WIRE_NS,
                 70_000,
                 50_000,
                 40_000,

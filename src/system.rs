@@ -587,14 +587,19 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
             obs.last_state.map_or("none", DiagnosisState::as_str)
         );
     }
-    let _ = writeln!(summary, "\nLatency (budget {} ms; wire floor 5.729 ms):", opts.period_ms);
+    let _ = writeln!(
+        summary,
+        "\nLatency (budget {} ms; wire floor {:.3} ms):",
+        opts.period_ms,
+        shared::protocol::FRAME_WIRE_NS as f64 / 1e6
+    );
     summary += &obs.latency.table();
     let e2e = &obs.latency.total[E2E];
     if !e2e.is_empty() {
         let _ = writeln!(
             summary,
             "end-to-end p50 / wire floor = {:.3}; deadline misses (later than {} ms): {} of {}",
-            e2e.value_at_quantile(0.5) as f64 / 5_729_166.0,
+            e2e.value_at_quantile(0.5) as f64 / shared::protocol::FRAME_WIRE_NS as f64,
             opts.period_ms,
             obs.latency.deadline_misses,
             e2e.len()

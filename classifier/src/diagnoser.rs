@@ -82,10 +82,10 @@ impl Diagnoser {
             last_estimate_ns: 0,
             stale: false,
             credible: DEFAULT_CREDIBLE_POSTERIOR,
-            settle_estimates: DEFAULT_SETTLE_MS / 20,
+            settle_estimates: DEFAULT_SETTLE_MS / u64::from(shared::protocol::DEFAULT_PERIOD_MS),
             last: Diagnosis::default(),
         };
-        sut.set_staleness(DEFAULT_STALE_AFTER_MS, 20);
+        sut.set_staleness(DEFAULT_STALE_AFTER_MS, u64::from(shared::protocol::DEFAULT_PERIOD_MS));
         sut
     }
 

@@ -81,7 +81,7 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
     }
     buf.push(b',');
     if d.since_change != u64::MAX {
-        let _ = write!(buf, "{:.2}", d.since_change as f64 * 0.02);
+        let _ = write!(buf, "{:.2}", d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S);
     }
     let _ = writeln!(buf, ",{},{:.3}", d.changes, d.change_level[0].max(d.change_level[1]));
 }

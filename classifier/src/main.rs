@@ -158,7 +158,7 @@ fn real_main(cli: Cli) -> Result<()> {
             if !(skip_s >= 0.0 && skip_s.is_finite()) {
                 bail!("--skip-s {skip_s}: give the seconds to leave out, ≥ 0");
             }
-            let skip_rows = (skip_s / 0.02).round() as u64;
+            let skip_rows = (skip_s / shared::protocol::DEFAULT_PERIOD_S).round() as u64;
             let mut trainer = classifier::Trainer::new(&features);
             let mut sources: Vec<(Option<usize>, PathBuf)> =
                 input.into_iter().map(|p| (None, p)).collect();

@@ -113,20 +113,13 @@ impl Feature {
 }
 
 /// The numbers of the paper's Table 4 on R (SPEC §4): mean \[Ω\], σ² \[Ω²\].
-pub const PAPER_TABLE4_R: [(f64, f64); 5] = [
-    (2.1819, 8.6493e-4),
-    (2.3264, 6.4188e-4),
-    (2.4658, 1.3e-3),
-    (2.5920, 6.0077e-4),
-    (3.1124, 2.6e-3),
-];
+pub use shared::paper::TABLE4_R as PAPER_TABLE4_R;
 
 /// The shipped default model file (see [`Model::default_trained`]).
 pub const DEFAULT_MODEL: &str = include_str!("../models/default.toml");
 
 /// The paper's class names (SPEC §4).
-pub const PAPER_CLASS_NAMES: [&str; 5] =
-    ["fault free", "+2 Ω on a phase", "+4 Ω on a phase", "+1 kg load", "+2 kg load"];
+pub use shared::paper::CLASS_NAMES as PAPER_CLASS_NAMES;
 
 // Built once per process and never moved on the hot path: no point boxing.
 #[allow(clippy::large_enum_variant)]

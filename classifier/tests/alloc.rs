@@ -3,42 +3,9 @@
 //! counter counts this thread only: the writer formats on its own.)
 //! (Its own test binary, for its counting global allocator.)
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use classifier::{Diagnoser, DiagnosisLog, Model, Monitor};
+use shared::alloc_count::{Counting, allocations_in};
 use shared::{Estimate, Stamps};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-// SAFETY: forwards to the system allocator; only counts on the side.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -71,6 +38,10 @@ fn steady_state_path_allocates_nothing() {
                 ..Stamps::default()
             },
             r_ohm: r,
+            // the predictive density's path (Σᵢ + P̂), and detected changes
+            r_norm_ohm: r,
+            r_norm_var: 1e-4 / (1 + k % 500) as f64,
+            since_change: k % 500,
             ke_v_per_rpm: 0.0295,
             ..Estimate::default()
         };
@@ -83,10 +54,10 @@ fn steady_state_path_allocates_nothing() {
     for k in 0..3_000 {
         step(k);
     }
-    COUNTING.with(|c| c.set(true));
-    for k in 3_000..10_000 {
-        step(k);
-    }
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0, "allocations");
+    let n = allocations_in(|| {
+        for k in 3_000..10_000 {
+            step(k);
+        }
+    });
+    assert_eq!(n, 0, "allocations");
 }

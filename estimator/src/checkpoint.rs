@@ -28,6 +28,11 @@ pub const MODEL_ID: &str = "v=R*ibar+KE*rpm";
 /// v̄ − R_coil(T̂)·ī = ΔR·ī + K_E·ω.
 pub const MODEL_ID_THERMAL: &str = "v-Rcoil(T)*ibar=dR*ibar+KE*rpm";
 
+/// The model id of an estimator with (`thermal`) or without the thermal model.
+pub const fn model_id(thermal: bool) -> &'static str {
+    if thermal { MODEL_ID_THERMAL } else { MODEL_ID }
+}
+
 /// What a checkpoint is valid for: it is resumed only by a run whose
 /// identity is the same (and whose λ is the checkpoint's). Anything else
 /// would silently resume another motor's state, or a state the frames of

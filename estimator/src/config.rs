@@ -145,7 +145,7 @@ impl Default for EstimatorConfig {
             min_information: rls.min_information,
             max_trace: rls.max_trace,
             pwm_min: ModelSettings::default().pwm_min,
-            period_ms: 20,
+            period_ms: u64::from(shared::protocol::DEFAULT_PERIOD_MS),
             deadline_tolerance_ms: 10,
             checkpoint: None,
             checkpoint_interval_ms: 5000,

@@ -78,7 +78,7 @@ impl Default for ModelSettings {
         Self {
             v_supply: 24.0,
             pwm_min: 0.05,
-            period_s: 0.02,
+            period_s: shared::protocol::DEFAULT_PERIOD_S,
             thermal: Some(ThermalSettings::default()),
             change: DetectorSettings::default(),
             load_change: DetectorSettings::default(),
@@ -357,16 +357,6 @@ impl MotorEstimator {
         e.noise_sd_v = sigma2.sqrt();
         e.change_level = [self.electrical_change.level(), self.load_change.level()];
         e.since_change = self.electrical_change.since_change().min(self.load_change.since_change());
-    }
-
-    /// The model's identity for checkpoints: θ₁ is ΔR with the thermal
-    /// model, R without it.
-    pub fn model_id(&self) -> &'static str {
-        if self.thermal.is_some() {
-            crate::checkpoint::MODEL_ID_THERMAL
-        } else {
-            crate::checkpoint::MODEL_ID
-        }
     }
 
     /// The electrical channel's change detector.

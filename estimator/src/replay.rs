@@ -14,7 +14,7 @@ use shared::EstimatorCounters;
 use crate::model::{MotorEstimator, Observation};
 
 /// The header acquisition writes.
-pub const INPUT_HEADER: &str = "seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm";
+pub const INPUT_HEADER: &str = shared::messages::FRAMES_CSV_HEADER;
 
 /// The header replay writes: θ̂, the diagonal of P, the a-priori prediction
 /// error (V), the excitation measure and whether the row updated θ̂.

@@ -42,9 +42,7 @@ impl RunOptions {
     pub fn identity(&self) -> Identity {
         let mut id =
             Identity::new(&self.instance, self.config.motor.v_supply, &self.config.scaling);
-        if self.config.motor.thermal_model {
-            id.model = crate::checkpoint::MODEL_ID_THERMAL.to_owned();
-        }
+        id.model = crate::checkpoint::model_id(self.config.motor.thermal_model).to_owned();
         id
     }
 }
@@ -120,18 +118,7 @@ extern "C" fn on_sigusr1(_: libc::c_int) {
 }
 
 fn install_reset_signal() -> std::io::Result<()> {
-    // SAFETY: the handler only stores to an atomic (async-signal-safe); `sa`
-    // is fully initialised before use.
-    unsafe {
-        let mut sa: libc::sigaction = std::mem::zeroed();
-        sa.sa_sigaction = on_sigusr1 as *const () as usize;
-        sa.sa_flags = 0;
-        libc::sigemptyset(&mut sa.sa_mask);
-        if libc::sigaction(libc::SIGUSR1, &sa, std::ptr::null_mut()) != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-    }
-    Ok(())
+    shared::shutdown::install_handler(libc::SIGUSR1, on_sigusr1)
 }
 
 fn apply_realtime(rt: &Realtime) {

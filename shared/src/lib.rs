@@ -22,11 +22,13 @@
 //! - [`supervisor`]: `READY=1` and the watchdog pings for systemd ([`supervisor::Watchdog`]).
 #![warn(missing_docs)]
 
+pub mod alloc_count;
 pub mod clock;
 pub mod config;
 pub mod ipc;
 pub mod lock;
 pub mod messages;
+pub mod paper;
 pub mod protocol;
 pub mod realtime;
 pub mod scaling;

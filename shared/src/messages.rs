@@ -74,6 +74,10 @@ impl From<RawCodes> for crate::protocol::RawFrame {
     }
 }
 
+/// The header of a frames CSV: one row per [`Frame`] (`acquisition
+/// --record` writes it, `estimator replay` reads it).
+pub const FRAMES_CSV_HEADER: &str = "seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm";
+
 /// One valid data frame, decoded and stamped: `fdi/<instance>/frames`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]

@@ -28,6 +28,9 @@ pub const CODE_MAX: u16 = 1023;
 /// The paper's frame period.
 pub const DEFAULT_PERIOD_MS: u8 = 20;
 
+/// [`DEFAULT_PERIOD_MS`] in seconds.
+pub const DEFAULT_PERIOD_S: f64 = DEFAULT_PERIOD_MS as f64 / 1000.0;
+
 /// Time one character occupies on the line at `baud` (520.83 µs at 19200).
 pub const fn char_time_ns(baud: u32) -> u64 {
     (BITS_PER_CHAR as u64 * 1_000_000_000) / baud as u64
@@ -40,7 +43,10 @@ pub const fn wire_time_ns(bytes: usize, baud: u32) -> u64 {
 }
 
 /// Wire time of one data frame at the protocol's 19200 baud.
-pub const FRAME_WIRE_TIME: Duration = Duration::from_nanos(wire_time_ns(FRAME_LEN, BAUD));
+pub const FRAME_WIRE_TIME: Duration = Duration::from_nanos(FRAME_WIRE_NS);
+
+/// [`FRAME_WIRE_TIME`] in ns (5 729 166): the floor of any end-to-end delay.
+pub const FRAME_WIRE_NS: u64 = wire_time_ns(FRAME_LEN, BAUD);
 
 /// What the master asks of the board.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

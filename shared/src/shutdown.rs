@@ -17,19 +17,20 @@ extern "C" fn on_signal(sig: libc::c_int) {
 /// Installs the handler for SIGINT and SIGTERM. Call once, before the loop.
 pub fn install() -> std::io::Result<()> {
     for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only stores to atomics, which is async-signal-safe;
-        // `sa` is fully initialised before use.
-        unsafe {
-            let mut sa: libc::sigaction = std::mem::zeroed();
-            sa.sa_sigaction = on_signal as *const () as usize;
-            sa.sa_flags = 0;
-            libc::sigemptyset(&mut sa.sa_mask);
-            if libc::sigaction(sig, &sa, std::ptr::null_mut()) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-        }
+        install_handler(sig, on_signal)?;
     }
     Ok(())
+}
+
+/// Installs `handler` for signal `sig` (through `nix`), without
+/// `SA_RESTART` (see the module docs). The handler must be
+/// async-signal-safe: store to an atomic, nothing else.
+pub fn install_handler(sig: i32, handler: extern "C" fn(libc::c_int)) -> std::io::Result<()> {
+    use nix::sys::signal::{SaFlags, SigAction, SigHandler, SigSet, Signal, sigaction};
+    let sig = Signal::try_from(sig).map_err(std::io::Error::from)?;
+    let action = SigAction::new(SigHandler::Handler(handler), SaFlags::empty(), SigSet::empty());
+    // SAFETY: the handlers given here only store to atomics (async-signal-safe).
+    unsafe { sigaction(sig, &action) }.map(drop).map_err(std::io::Error::from)
 }
 
 /// True once SIGINT or SIGTERM has arrived (or [`request`] was called).

@@ -16,7 +16,7 @@ use shared::storage::LogOpenError;
 use shared::{Frame, LogStats, LogThread, RotatingLog, StorageConfig};
 
 /// The CSV header (without newline).
-pub const HEADER: &str = "seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm";
+pub const HEADER: &str = shared::messages::FRAMES_CSV_HEADER;
 
 /// Frames the queue to the writer holds: 20 s at 20 ms.
 const QUEUE: usize = 1024;

@@ -183,13 +183,7 @@ pub fn run_class(
 }
 
 /// Table 4 of the paper (SPEC §4): per class, mean R (Ω) and variance (Ω²).
-pub const TABLE_4: [(f64, f64); 5] = [
-    (2.1819, 8.6493e-4),
-    (2.3264, 6.4188e-4),
-    (2.4658, 1.3e-3),
-    (2.5920, 6.0077e-4),
-    (3.1124, 2.6e-3),
-];
+pub use shared::paper::TABLE4_R as TABLE_4;
 
 #[cfg(test)]
 mod tests {

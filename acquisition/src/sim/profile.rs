@@ -4,7 +4,7 @@
 use super::motor::{MotorParams, ThermalParams};
 
 /// Number of fault classes (paper Table 2).
-pub const N_CLASSES: usize = 5;
+pub use shared::paper::N_CLASSES;
 
 /// What a fault class does to the motor.
 #[derive(Debug, Clone, Copy, PartialEq)]

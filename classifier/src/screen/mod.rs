@@ -397,7 +397,11 @@ pub fn change_text(d: &Diagnosis) -> String {
     let since = if d.since_change == u64::MAX {
         "no change yet".to_owned()
     } else {
-        format!("change {:.1} s ago (#{})", d.since_change as f64 * 0.02, d.changes)
+        format!(
+            "change {:.1} s ago (#{})",
+            d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S,
+            d.changes
+        )
     };
     let mut s = format!(
         "{since}, level {:.2}/{:.2} | sd {:.4}",
