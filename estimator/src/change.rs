@@ -263,11 +263,6 @@ impl ChangeDetector {
         &self.innovations
     }
 
-    /// The tested score w's model (baseline and spread).
-    pub fn score(&self) -> &Innovations {
-        &self.score
-    }
-
     /// Samples since the last alarm (`u64::MAX` before the first).
     pub fn since_change(&self) -> u64 {
         self.since_change

@@ -359,21 +359,6 @@ impl MotorEstimator {
         e.since_change = self.electrical_change.since_change().min(self.load_change.since_change());
     }
 
-    /// The electrical channel's change detector.
-    pub fn electrical_change(&self) -> &ChangeDetector {
-        &self.electrical_change
-    }
-
-    /// The current channel's change detector.
-    pub fn load_change(&self) -> &ChangeDetector {
-        &self.load_change
-    }
-
-    /// The thermal model, if on.
-    pub fn thermal(&self) -> Option<&ThermalModel> {
-        self.thermal.as_ref()
-    }
-
     /// Counts a period whose frame did not arrive by its deadline.
     pub fn count_deadline_miss(&mut self) {
         self.counters.deadline_misses += 1;

@@ -14,7 +14,7 @@
 //! does not see the ambient temperature's wander (1 K moves R by 0.39 %).
 
 /// Copper's temperature coefficient of resistance (1/K) (0.39 %/K).
-pub const COPPER_ALPHA_PER_K: f64 = 0.0039;
+pub use shared::paper::COPPER_ALPHA_PER_K;
 
 /// The reference temperature R̂₂₀ is referred to (°C).
 pub const REFERENCE_C: f64 = 20.0;

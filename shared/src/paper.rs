@@ -17,3 +17,8 @@ pub const TABLE4_R: [(f64, f64); N_CLASSES] = [
 /// The classes' names (Table 2): fault free, a resistor on one phase, a mass on the shaft.
 pub const CLASS_NAMES: [&str; N_CLASSES] =
     ["fault free", "+2 Ω on a phase", "+4 Ω on a phase", "+1 kg load", "+2 kg load"];
+
+/// Copper's temperature coefficient of resistance (1/K), 0.39 %/K: the
+/// winding's R rises by this per kelvin (board-sim's motor, the estimator's
+/// thermal model).
+pub const COPPER_ALPHA_PER_K: f64 = 0.0039;

@@ -15,7 +15,7 @@
 //! semi-implicit Euler, the thermal one once per frame.
 
 /// Copper's temperature coefficient of resistance (1/K) (0.39 %/K).
-pub const COPPER_ALPHA_PER_K: f64 = 0.0039;
+pub use shared::paper::COPPER_ALPHA_PER_K;
 
 const RPM_PER_RAD_S: f64 = 60.0 / (2.0 * std::f64::consts::PI);
 
