@@ -15,10 +15,11 @@
 //! - [`plots`] draws the run as PNG (the paper's Fig. 8 and 9, and the latency).
 #![warn(missing_docs)]
 
+/// The latency histograms and their `.hlog` live in `shared` (the classifier keeps them).
+pub use shared::{hlog, latency};
+
 pub mod bench;
 pub mod check;
-pub mod hlog;
-pub mod latency;
 pub mod plots;
 pub mod procs;
 pub mod report;

@@ -59,6 +59,35 @@ pub struct ConfigFile {
     layers: Vec<(PathBuf, toml::Table)>,
     /// All layers merged.
     root: toml::Table,
+    /// The motors of a plant file (`[[motor]]`), of the last file that has any.
+    plant: Vec<PlantMotor>,
+}
+
+/// One `[[motor]]` of a plant file: an instance of its own, with its port.
+///
+/// ```toml
+/// [classifier]            # plant-wide tables, as in any config file
+/// credible_posterior = 0.95
+///
+/// [[motor]]
+/// instance = "pump1"      # required: services fdi/pump1/…, its own state directory
+/// port = "/dev/ttyUSB0"   # [link] port
+/// model = "default"       # [classifier] model
+/// log = "pump1.csv"       # [classifier] log
+/// v_supply = 24.0         # any other key: this motor's [motor] table
+/// [motor.estimator]       # any table of a config file: this motor's override
+/// change_threshold = 15.0
+/// ```
+///
+/// The key `motor` is the list in a plant file, so a plant-wide `[motor]`
+/// table cannot be written there: a motor's facts (`v_supply`, the coil)
+/// are its own, in its `[[motor]]` (or in `/etc/fdi/fdi.toml`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlantMotor {
+    /// The instance name.
+    pub instance: String,
+    /// Its serial device, if the table names one.
+    pub port: Option<String>,
 }
 
 fn one_line(s: &str) -> String {
@@ -106,11 +135,79 @@ impl ConfigFile {
         Ok(c)
     }
 
+    /// As [`ConfigFile::parse`], then the `[[motor]]` of `instance` on top
+    /// (if the file is a plant file that lists it).
+    pub fn parse_for(path: &Path, text: &str, instance: &str) -> Result<Self, ConfigError> {
+        let mut c = Self::empty();
+        c.push_for(path, text, Some(instance))?;
+        Ok(c)
+    }
+
+    /// The motors of the plant file read last (`[[motor]]`); empty for an
+    /// ordinary config file.
+    pub fn plant(&self) -> &[PlantMotor] {
+        &self.plant
+    }
+
     /// Adds one more file on top: its keys win over the ones before.
     fn push(&mut self, path: &Path, text: &str) -> Result<(), ConfigError> {
-        let root: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        self.push_for(path, text, None)
+    }
+
+    /// As [`ConfigFile::push`]; in a plant file, the `[[motor]]` of
+    /// `instance` is one more layer right after the file's own tables.
+    fn push_for(
+        &mut self,
+        path: &Path,
+        text: &str,
+        instance: Option<&str>,
+    ) -> Result<(), ConfigError> {
+        let mut root: toml::Table = text.parse().map_err(|e: toml::de::Error| {
             ConfigError::Invalid { path: path.to_owned(), message: one_line(&e.to_string()) }
         })?;
+        let mut overlay = None;
+        if let Some(toml::Value::Array(motors)) = root.get("motor") {
+            let invalid = |message: String| ConfigError::Invalid { path: path.to_owned(), message };
+            let mut plant = Vec::with_capacity(motors.len());
+            for (i, m) in motors.iter().enumerate() {
+                let Some(t) = m.as_table() else {
+                    return Err(invalid(format!("[[motor]] number {} is not a table", i + 1)));
+                };
+                let name = match t.get("instance") {
+                    Some(toml::Value::String(s)) => s.clone(),
+                    _ => {
+                        return Err(invalid(format!(
+                            "[[motor]] number {} needs instance = \"NAME\"",
+                            i + 1
+                        )));
+                    }
+                };
+                crate::ipc::validate_instance(&name)
+                    .map_err(|e| invalid(format!("[[motor]] number {}: {e}", i + 1)))?;
+                if plant.iter().any(|p: &PlantMotor| p.instance == name) {
+                    return Err(invalid(format!(
+                        "[[motor]] instance {name:?} is listed twice; each motor needs its own name"
+                    )));
+                }
+                let port = match t.get("port") {
+                    None => None,
+                    Some(toml::Value::String(s)) => Some(s.clone()),
+                    Some(_) => {
+                        return Err(invalid(format!(
+                            "[[motor]] {name}: port must be a string (a device path)"
+                        )));
+                    }
+                };
+                if instance == Some(name.as_str()) {
+                    overlay = Some(
+                        motor_overlay(t).map_err(|m| invalid(format!("[[motor]] {name}: {m}")))?,
+                    );
+                }
+                plant.push(PlantMotor { instance: name, port });
+            }
+            root.remove("motor");
+            self.plant = plant;
+        }
         for (key, value) in &root {
             if !TABLES.contains(&key.as_str()) {
                 return Err(ConfigError::Invalid {
@@ -127,6 +224,10 @@ impl ConfigFile {
         }
         merge(&mut self.root, &root);
         self.layers.push((path.to_owned(), root));
+        if let Some(o) = overlay {
+            merge(&mut self.root, &o);
+            self.layers.push((path.to_owned(), o));
+        }
         Ok(())
     }
 
@@ -163,6 +264,37 @@ impl ConfigFile {
             Some(v) => v.clone().try_into().map_err(|e| invalid(&self.last_path(), e)),
         }
     }
+}
+
+/// One `[[motor]]` as the tables it overrides: `port` → `[link] port`,
+/// `model` and `log` → `[classifier]`, a table of [`TABLES`] → that table,
+/// any other key → `[motor]`.
+fn motor_overlay(m: &toml::Table) -> Result<toml::Table, String> {
+    let mut out = toml::Table::new();
+    let mut put = |table: &str, key: &str, v: &toml::Value| {
+        let t =
+            out.entry(table.to_owned()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let toml::Value::Table(t) = t {
+            t.insert(key.to_owned(), v.clone());
+        }
+    };
+    for (k, v) in m {
+        match k.as_str() {
+            "instance" => {}
+            "port" => put("link", "port", v),
+            "model" | "log" => put("classifier", k, v),
+            t if TABLES.contains(&t) => {
+                let Some(sub) = v.as_table() else {
+                    return Err(format!("{t} must be a table ([motor.{t}]), not a value"));
+                };
+                for (sk, sv) in sub {
+                    put(t, sk, sv);
+                }
+            }
+            other => put("motor", other, v),
+        }
+    }
+    Ok(out)
 }
 
 impl ConfigFile {
@@ -207,7 +339,7 @@ pub fn load_for(instance: &str, explicit: Option<&Path>) -> Result<ConfigFile, C
     for path in installed.iter().map(PathBuf::as_path).chain(explicit) {
         let is_explicit = explicit == Some(path);
         match std::fs::read_to_string(path) {
-            Ok(text) => c.push(path, &text)?,
+            Ok(text) => c.push_for(path, &text, Some(instance))?,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound && !is_explicit => {}
             Err(source) => return Err(ConfigError::Read { path: path.to_owned(), source }),
         }
@@ -272,6 +404,56 @@ mod tests {
         assert!(e.contains("missing.toml") && e.contains("cannot read"), "{e}");
         unsafe { std::env::remove_var(CONFIG_DIR_ENV) };
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    const PLANT: &str = r#"
+[scaling]
+rpm_per_count = 8.0
+
+[[motor]]
+instance = "pump1"
+port = "/dev/ttyUSB0"
+model = "paper"
+v_supply = 24.5
+
+[[motor]]
+instance = "fan2"
+port = "/dev/ttyUSB1"
+[motor.scaling]
+rpm_per_count = 9.0
+"#;
+
+    #[test]
+    fn a_plant_file_gives_each_motor_its_own_tables() {
+        let p = Path::new("plant.toml");
+        let all = ConfigFile::parse(p, PLANT).unwrap();
+        let names: Vec<_> = all.plant().iter().map(|m| m.instance.as_str()).collect();
+        assert_eq!(names, ["pump1", "fan2"]);
+        assert_eq!(all.plant()[1].port.as_deref(), Some("/dev/ttyUSB1"));
+        let pump = ConfigFile::parse_for(p, PLANT, "pump1").unwrap();
+        let fan = ConfigFile::parse_for(p, PLANT, "fan2").unwrap();
+        let rpm = |c: &ConfigFile| c.table::<Scaling>("scaling").unwrap().rpm_per_count;
+        assert_eq!((rpm(&pump), rpm(&fan)), (8.0, 9.0));
+        let t: toml::Table = pump.table("motor").unwrap();
+        assert_eq!(t.get("v_supply").and_then(toml::Value::as_float), Some(24.5));
+        let t: toml::Table = pump.table("classifier").unwrap();
+        assert_eq!(t.get("model").and_then(toml::Value::as_str), Some("paper"));
+        let t: toml::Table = fan.table("link").unwrap();
+        assert_eq!(t.get("port").and_then(toml::Value::as_str), Some("/dev/ttyUSB1"));
+        let t: toml::Table = fan.table("motor").unwrap();
+        assert!(t.is_empty(), "pump1's v_supply is not fan2's");
+    }
+
+    #[test]
+    fn a_plant_file_names_what_is_wrong() {
+        let p = Path::new("plant.toml");
+        let twice = "[[motor]]\ninstance = \"a\"\n[[motor]]\ninstance = \"a\"\n";
+        let e = ConfigFile::parse(p, twice).unwrap_err().to_string();
+        assert!(e.contains("plant.toml") && e.contains("listed twice"), "{e}");
+        let e = ConfigFile::parse(p, "[[motor]]\nport = \"/dev/x\"\n").unwrap_err().to_string();
+        assert!(e.contains("needs instance"), "{e}");
+        let e = ConfigFile::parse(p, "[[motor]]\ninstance = \"a/b\"\n").unwrap_err().to_string();
+        assert!(e.contains("instance name"), "{e}");
     }
 
     #[test]

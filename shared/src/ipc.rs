@@ -69,6 +69,9 @@ pub enum Topic {
     Link,
     /// Ground truth from board-sim.
     Truth,
+    /// The instance's once-a-second summary from the classifier
+    /// ([`crate::messages::Stats`]): what `fdi top` and the launcher read.
+    Stats,
 }
 
 impl Topic {
@@ -80,6 +83,7 @@ impl Topic {
             Self::Diagnosis => "diagnosis",
             Self::Link => "link",
             Self::Truth => "truth",
+            Self::Stats => "stats",
         }
     }
 }

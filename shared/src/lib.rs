@@ -25,7 +25,9 @@
 pub mod alloc_count;
 pub mod clock;
 pub mod config;
+pub mod hlog;
 pub mod ipc;
+pub mod latency;
 pub mod lock;
 pub mod messages;
 pub mod paper;
@@ -43,7 +45,7 @@ pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, servic
 pub use lock::{InstanceLock, LockError};
 pub use messages::{
     CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Frame,
-    LinkHealth, MAX_CLASSES, RawCodes, Stamps, Truth, link_fault,
+    LatencySummary, LinkHealth, MAX_CLASSES, RawCodes, Stamps, Stats, Truth, link_fault,
 };
 pub use protocol::{
     BAUD, COMMAND_LEN, Command, CommandDecodeError, CommandKind, DecodeStats, FRAME_LEN,

@@ -385,3 +385,96 @@ pub struct Truth {
     /// Padding, always 0.
     pub _pad: [u8; 5],
 }
+
+/// Percentiles of one latency histogram (ns); all 0 while it is empty.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("fdi::v1::LatencySummary")]
+pub struct LatencySummary {
+    /// Values recorded.
+    pub count: u64,
+    /// Median.
+    pub p50_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// 99.9th percentile.
+    pub p999_ns: u64,
+    /// Largest value.
+    pub max_ns: u64,
+}
+
+/// The instance's summary, once a second from the classifier:
+/// `fdi/<instance>/stats`. The classifier sees every frame's stamps, so it
+/// keeps the latency histograms; `fdi top`, the dashboard and the
+/// launcher's end-of-run report read this instead of every frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("fdi::v1::Stats")]
+pub struct Stats {
+    /// Report number, from 0 at the classifier's start.
+    pub seq: u64,
+    /// When this report was made (CLOCK_MONOTONIC, ns).
+    pub t_ns: u64,
+    /// When the classifier started (CLOCK_MONOTONIC, ns).
+    pub started_ns: u64,
+    /// The classifier's process id.
+    pub pid: u32,
+    /// Classes of the model.
+    pub n_classes: u32,
+    /// The last diagnosis's reported class (see [`Diagnosis::reported_class`]).
+    pub reported_class: i32,
+    /// The last diagnosis's most probable class.
+    pub instant_class: i32,
+    /// The last diagnosis's [`DiagnosisState`] as its `u8`.
+    pub state: u8,
+    /// Padding, always 0.
+    pub _pad: [u8; 7],
+    /// Posterior of the reported class (of the most probable one while no
+    /// class is reported).
+    pub posterior: f64,
+    /// R̂ of the last diagnosis (Ω).
+    pub r_ohm: f64,
+    /// K̂_E of the last diagnosis (V/rpm).
+    pub ke_v_per_rpm: f64,
+    /// R̂ at 20 °C with the supply's error taken out (Ω).
+    pub r20_norm_ohm: f64,
+    /// Mean motor current Ī (A).
+    pub i_mean_a: f64,
+    /// Winding temperature of the thermal model (°C).
+    pub winding_c: f64,
+    /// The change detectors' levels (electrical, current), 0–1.
+    pub change_level: [f64; 2],
+    /// Frames since the last detected change (`u64::MAX`: none yet).
+    pub since_change: u64,
+    /// Changes detected so far.
+    pub changes: u64,
+    /// The last diagnosis's frame sequence number.
+    pub last_seq: u64,
+    /// When the last diagnosis (not a heartbeat) was published (ns; 0: none yet).
+    pub last_diagnosis_ns: u64,
+    /// Diagnoses of estimates published since the start.
+    pub diagnoses: u64,
+    /// Estimates missing by sequence gaps.
+    pub seq_gaps: u64,
+    /// Diagnosis log rows written, and rows not written (disk) or dropped.
+    pub log_rows: u64,
+    /// Diagnosis log rows lost.
+    pub log_errors: u64,
+    /// The last link health from acquisition (all 0 before the first).
+    pub link: LinkHealth,
+    /// The estimator's counters of the last estimate.
+    pub estimator: EstimatorCounters,
+    /// Sample instant → diagnosis published, over the last second.
+    pub e2e_last: LatencySummary,
+    /// Sample instant → diagnosis published, since the start.
+    pub e2e_total: LatencySummary,
+    /// Diagnoses published later than one frame period after their sample, since the start.
+    pub deadline_misses: u64,
+}
+
+impl Stats {
+    /// The diagnosis state (an unknown value reads as [`DiagnosisState::Changing`]).
+    pub fn state(&self) -> DiagnosisState {
+        DiagnosisState::from_u8(self.state).unwrap_or(DiagnosisState::Changing)
+    }
+}

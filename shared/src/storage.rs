@@ -613,6 +613,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), (&'static str, io::
 /// Bytes a [`LogThread`] gathers before one write.
 const BATCH_BYTES: usize = 64 * 1024;
 
+/// How often a real-time [`LogThread`] takes what is queued: 200 ms. The
+/// producer (a frame loop) never wakes it; the queue holds the rows in
+/// between (10 at 20 ms a frame), so a row reaches the disk at most this
+/// much later, and `kill -9` loses at most this much (a clean stop writes
+/// everything).
+pub const DRAIN_INTERVAL_NS: u64 = 200_000_000;
+
 /// A [`RotatingLog`] on its own thread, fed through a bounded queue.
 #[derive(Debug)]
 pub struct LogThread<T: Send + 'static> {
@@ -644,17 +651,43 @@ impl<T: Send + 'static> LogThread<T> {
             BATCH_BYTES.min(usize::try_from(log.config.file_bytes / 4).unwrap_or(BATCH_BYTES));
         let handle = std::thread::Builder::new().name(name.to_owned()).spawn(move || {
             let mut buf = Vec::with_capacity(batch + 4096);
-            while let Ok(first) = rx.recv() {
+            let mut write = |first: T, rx: &Receiver<T>, buf: &mut Vec<u8>| {
                 buf.clear();
-                let mut rows = format(&first, &mut buf);
+                let mut rows = format(&first, buf);
                 while buf.len() < batch {
                     match rx.try_recv() {
-                        Ok(item) => rows += format(&item, &mut buf),
+                        Ok(item) => rows += format(&item, buf),
                         Err(_) => break,
                     }
                 }
-                log.write_rows(&buf, rows);
+                log.write_rows(buf, rows);
+            };
+            if lossless {
+                // A fast run: the producer may wait for room, so wake on
+                // every item (no frame period to keep).
+                while let Ok(first) = rx.recv() {
+                    write(first, &rx, &mut buf);
+                }
+            } else {
+                // Real time: never woken by the producer. Every
+                // DRAIN_INTERVAL_NS (absolute time) take what is queued, in
+                // batches; a producer's send is then a queue push only.
+                let mut next = crate::monotonic_ns();
+                'run: loop {
+                    next += DRAIN_INTERVAL_NS;
+                    let _ = crate::sleep_until_ns(next);
+                    loop {
+                        match rx.try_recv() {
+                            Ok(first) => write(first, &rx, &mut buf),
+                            Err(std::sync::mpsc::TryRecvError::Empty) => break,
+                            Err(std::sync::mpsc::TryRecvError::Disconnected) => break 'run,
+                        }
+                    }
+                    // Behind by more than a tick (a slow disk): no burst of catch-up ticks.
+                    next = next.max(crate::monotonic_ns().saturating_sub(DRAIN_INTERVAL_NS));
+                }
             }
+            drop(write);
             if let Err(e) = log.sync() {
                 tracing::warn!("{} {}: sync at exit failed ({e})", log.what, log.path.display());
             }

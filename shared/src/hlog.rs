@@ -1,17 +1,17 @@
 //! The latency histograms as an HdrHistogram interval log (`latency.hlog`),
 //! one tagged histogram per stage per second, written whole-line into a
-//! rotating [`shared::RotatingLog`]: every file, rotated or current, starts
+//! rotating [`crate::RotatingLog`]: every file, rotated or current, starts
 //! with the same header (comment, `#[StartTime]`, `#[BaseTime]`, legend),
 //! so each one reads on its own in any HdrHistogram tool.
 
 use std::path::Path;
 use std::time::{Duration, SystemTime};
 
+use crate::storage::LogOpenError;
+use crate::{RotatingLog, StorageConfig};
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
-use shared::storage::LogOpenError;
-use shared::{RotatingLog, StorageConfig};
 
 /// Tags of the stages, in [`crate::latency::STAGES`] order.
 pub const TAGS: [&str; 8] = [

@@ -1,8 +1,8 @@
 //! Latency histograms per stage and end to end (SPEC §6), from the stamps a
 //! diagnosis carries: hdrhistogram, ns resolution, 3 significant digits.
 
+use crate::Stamps;
 use hdrhistogram::Histogram;
-use shared::Stamps;
 
 /// The stages of one frame's way through the system.
 pub const STAGES: [&str; 8] = [
@@ -41,6 +41,20 @@ pub fn stage_ns(s: &Stamps, sample_ns: u64, received_ns: u64) -> [u64; 8] {
     ]
 }
 
+/// The percentiles of `h` (all 0 when it is empty).
+pub fn summary(h: &Histogram<u64>) -> crate::LatencySummary {
+    if h.is_empty() {
+        return crate::LatencySummary::default();
+    }
+    crate::LatencySummary {
+        count: h.len(),
+        p50_ns: h.value_at_quantile(0.5),
+        p99_ns: h.value_at_quantile(0.99),
+        p999_ns: h.value_at_quantile(0.999),
+        max_ns: h.max(),
+    }
+}
+
 /// Whole-run and current-interval histograms of every stage, and the
 /// deadline misses of the end-to-end stage.
 #[derive(Debug)]
@@ -56,6 +70,23 @@ pub struct Latency {
 }
 
 impl Latency {
+    /// The end-to-end percentiles of the whole run.
+    pub fn e2e_total(&self) -> crate::LatencySummary {
+        summary(&self.total[E2E])
+    }
+
+    /// The end-to-end percentiles of the current interval.
+    pub fn e2e_interval(&self) -> crate::LatencySummary {
+        summary(&self.interval[E2E])
+    }
+
+    /// Empties the interval histograms (after they are written).
+    pub fn reset_interval(&mut self) {
+        for h in &mut self.interval {
+            h.reset();
+        }
+    }
+
     /// Empty histograms with a budget of `budget_ns`.
     pub fn new(budget_ns: u64) -> Self {
         Self {
@@ -66,9 +97,10 @@ impl Latency {
         }
     }
 
-    /// Records one diagnosis's stages.
-    pub fn record(&mut self, stages: &[u64; 8]) {
-        for (i, &v) in stages.iter().enumerate() {
+    /// Records one diagnosis's stages: the first `stages.len()` of
+    /// [`STAGES`] (the classifier has no hop to a launcher: 7).
+    pub fn record(&mut self, stages: &[u64]) {
+        for (i, &v) in stages.iter().enumerate().take(STAGES.len()) {
             let v = v.clamp(1, MAX_NS);
             self.total[i].saturating_record(v);
             self.interval[i].saturating_record(v);
@@ -112,7 +144,7 @@ mod tests {
         let s = Stamps {
             sample_ns: 0,
             first_byte_ns: 600_000,
-            last_byte_ns: shared::protocol::FRAME_WIRE_NS,
+            last_byte_ns: crate::protocol::FRAME_WIRE_NS,
             frame_published_ns: 5_800_000,
             frame_received_ns: 5_900_000,
             estimate_published_ns: 5_950_000,
