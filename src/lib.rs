@@ -20,8 +20,10 @@ pub use shared::{hlog, latency};
 
 pub mod bench;
 pub mod check;
+pub mod fleet;
 pub mod plots;
 pub mod procs;
 pub mod report;
 pub mod stream;
 pub mod system;
+pub mod top;

@@ -34,11 +34,13 @@ enum Cmd {
         common: Common,
     },
     /// Run the three FDI processes against a real board on a serial device,
-    /// supervised (a process that exits is restarted), until Ctrl-C.
+    /// supervised (a process that exits is restarted), until Ctrl-C. With a
+    /// plant file (`--config plant.toml` listing `[[motor]]` tables), one
+    /// instance per motor.
     Run {
-        /// Serial device of the board.
+        /// Serial device of the board (one motor; a plant file names each motor's).
         #[arg(long)]
-        port: String,
+        port: Option<String>,
         /// Diagnosis log (CSV); rotated files sit beside it. Default:
         /// diagnosis.csv in the state directory.
         #[arg(long)]
@@ -76,6 +78,17 @@ enum Cmd {
         /// The state directory, if not the default.
         #[arg(long)]
         state_dir: Option<PathBuf>,
+    },
+    /// Every instance running on this machine, one row per motor, found
+    /// through iceoryx2 (fdi/*/stats): class, posterior, R̂, state, link,
+    /// latency. On a terminal, pick a row to open its dashboard.
+    Top {
+        /// Print the table once a second (for a log or a script).
+        #[arg(long)]
+        plain: bool,
+        /// Stop after this many tables (plain).
+        #[arg(long)]
+        count: Option<u64>,
     },
     /// Benchmarks.
     Bench {
@@ -117,6 +130,17 @@ enum Bench {
         /// Seconds to measure.
         #[arg(long, default_value_t = 60.0)]
         duration: f64,
+        /// Run this many simulated motors, each its own board-sim and
+        /// instance, and report per motor and overall: latency, deadline
+        /// misses, CPU and wake-ups per frame per process, memory.
+        #[arg(long)]
+        motors: Option<u32>,
+        /// With --motors: seconds after the start not measured.
+        #[arg(long, default_value_t = 10.0)]
+        warmup: f64,
+        /// With --motors: the process binaries to measure (default: beside fdi).
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
         /// Scenario for board-sim.
         #[arg(long, default_value = "paper-1")]
         scenario: String,
@@ -207,6 +231,124 @@ fn options(
     })
 }
 
+/// `fdi run --config plant.toml`: one instance per `[[motor]]`.
+fn run_plant(c: Common, duration: Option<f64>, lossless: bool) -> anyhow::Result<String> {
+    let Some(config) = c.config.as_deref() else {
+        anyhow::bail!(
+            "fdi run needs --port DEV (one motor) or --config PLANT.toml with [[motor]] tables"
+        );
+    };
+    let config = std::path::absolute(config)?;
+    let file = shared::ConfigFile::load(&config)?;
+    anyhow::ensure!(
+        !file.plant().is_empty(),
+        "{} lists no [[motor]]; give --port DEV for one motor, or add [[motor]] tables (instance, port)",
+        config.display()
+    );
+    anyhow::ensure!(c.instance.is_none(), "a plant file names its instances; drop --instance");
+    anyhow::ensure!(
+        c.out.is_none(),
+        "fdi run keeps its files in each instance's state directory; give --state-dir, not --out"
+    );
+    let mut motors = Vec::new();
+    for m in file.plant() {
+        let Some(port) = m.port.clone() else {
+            anyhow::bail!(
+                "{}: [[motor]] {} has no port = \"/dev/…\"",
+                config.display(),
+                m.instance
+            );
+        };
+        // --state-dir is the plant's root: each motor gets its own folder in it.
+        let dir = c.state_dir.as_deref().map(|d| d.join(&m.instance));
+        let state_dir = shared::state::resolve(&m.instance, dir.as_deref())?;
+        motors.push(fdi::fleet::Motor { instance: m.instance.clone(), port, state_dir });
+    }
+    let loaded = shared::config::load_for(&motors[0].instance, Some(&config))?;
+    let opts = fdi::fleet::FleetOptions {
+        motors,
+        config: Some(config),
+        storage: loaded.storage()?,
+        lossless,
+        duration,
+        sim: None,
+        bin_dir: None,
+        warmup_s: 0.0,
+        period_ms: loaded.period_ms()?,
+        report_every_s: 60,
+    };
+    let results = fdi::fleet::run(&opts)?;
+    let now = shared::monotonic_ns();
+    let mut out = String::new();
+    for r in &results {
+        out += &fdi::fleet::status_line(&r.instance, r.last.as_ref(), now);
+        let restarts: Vec<String> =
+            r.restarts.iter().filter(|(_, n)| *n > 0).map(|(p, n)| format!("{p} {n}")).collect();
+        if !restarts.is_empty() {
+            out += &format!("; restarts: {}", restarts.join(", "));
+        }
+        out.push('\n');
+    }
+    Ok(out)
+}
+
+/// `fdi bench latency --motors N`.
+fn bench_motors(
+    n: u32,
+    duration: f64,
+    warmup: f64,
+    bin_dir: Option<PathBuf>,
+    scenario: String,
+    c: Common,
+) -> anyhow::Result<String> {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let root = c.out.unwrap_or_else(|| PathBuf::from(format!("runs/bench-latency-{n}-{secs}")));
+    std::fs::create_dir_all(&root)?;
+    let root = std::path::absolute(&root)?;
+    let pid = std::process::id();
+    let prefix = c.instance.unwrap_or_else(|| format!("bench-{pid}"));
+    let motors: Vec<fdi::fleet::Motor> = (0..n)
+        .map(|k| {
+            let instance = format!("{prefix}-m{k}");
+            let state_dir = root.join(&instance);
+            fdi::fleet::Motor {
+                port: state_dir.join("tty").display().to_string(),
+                instance,
+                state_dir,
+            }
+        })
+        .collect();
+    let file = shared::config::load_for(&motors[0].instance, c.config.as_deref())?;
+    let period_ms = file.period_ms()?;
+    let opts = fdi::fleet::FleetOptions {
+        motors,
+        config: c.config.map(|p| std::path::absolute(&p)).transpose()?,
+        storage: file.storage()?,
+        lossless: false,
+        duration: Some(duration),
+        sim: Some(fdi::fleet::SimBoards { scenario, seed: 1 }),
+        bin_dir: bin_dir.map(|d| std::path::absolute(&d)).transpose()?,
+        warmup_s: warmup,
+        period_ms,
+        report_every_s: 0,
+    };
+    let results = fdi::fleet::run(&opts)?;
+    let mut out = format!(
+        "Latency benchmark: {n} motors, {duration} s real time ({warmup} s warm-up) against board-sim, {} cores\n",
+        std::thread::available_parallelism().map_or(0, |p| p.get())
+    );
+    out += &fdi::fleet::format_bench(&results, period_ms);
+    let report = root.join("report.txt");
+    std::fs::write(&report, &out)?;
+    out += &format!(
+        "report and each motor's state directory (latency.hlog, logs): {}\n",
+        root.display()
+    );
+    Ok(out)
+}
+
 fn main() {
     fdi::procs::remember_umask();
     if let Err(e) = real_main() {
@@ -240,7 +382,15 @@ fn real_main() -> anyhow::Result<()> {
             let r = run(&opts)?;
             print!("{}", r.summary);
         }
-        Cmd::Run { port, log, duration, lossless, common } => {
+        Cmd::Run { port: None, log, duration, lossless, common } => {
+            anyhow::ensure!(
+                log.is_none(),
+                "--log names one motor's log; in a plant file give each [[motor]] its own log = \"FILE\""
+            );
+            let r = run_plant(common, duration, lossless)?;
+            print!("{r}");
+        }
+        Cmd::Run { port: Some(port), log, duration, lossless, common } => {
             anyhow::ensure!(
                 std::path::Path::new(&port).exists(),
                 "serial port {port} does not exist; is the adapter plugged in and the path right?"
@@ -291,7 +441,19 @@ fn real_main() -> anyhow::Result<()> {
             let r = fdi::bench::run_bench(&b, |line| eprintln!("{line}"))?;
             print!("{}", fdi::bench::format(&b, &r));
         }
-        Cmd::Bench { what: Bench::Latency { duration, scenario, common } } => {
+        Cmd::Top { plain, count } => fdi::top::run(plain, count)?,
+        Cmd::Bench {
+            what: Bench::Latency { duration, motors: Some(n), warmup, bin_dir, scenario, common },
+        } => {
+            anyhow::ensure!(
+                duration.is_finite() && duration > warmup,
+                "--duration must be a number of seconds longer than --warmup ({warmup})"
+            );
+            anyhow::ensure!((1..=256).contains(&n), "--motors must be 1–256");
+            let report = bench_motors(n, duration, warmup, bin_dir, scenario, common)?;
+            print!("{report}");
+        }
+        Cmd::Bench { what: Bench::Latency { duration, motors: None, scenario, common, .. } } => {
             anyhow::ensure!(
                 duration.is_finite() && duration > 0.0,
                 "--duration must be a positive number of seconds"

@@ -191,6 +191,18 @@ impl Proc {
         Ok(Self { name, bin: bin.to_owned(), args, out, log, child, status: None, restarts: 0 })
     }
 
+    /// Starts the process that `args` describe, from `bins` (the typed
+    /// command line of [`shared::args`]).
+    pub fn start_typed<A: shared::args::ProcessArgs>(
+        bins: &Path,
+        args: &A,
+        out: Stdout,
+        log: LogSpec,
+    ) -> anyhow::Result<Self> {
+        let argv = args.to_args().into_iter().map(|a| a.to_string_lossy().into_owned()).collect();
+        Self::start(A::BINARY, &bins.join(A::BINARY), argv, out, log)
+    }
+
     /// Starts it again with the same arguments (after it exited).
     pub fn restart(&mut self) -> anyhow::Result<()> {
         self.child = spawn(self.name, &self.bin, &self.args, self.out, &self.log)?;
@@ -303,4 +315,121 @@ pub fn usage(pid: u32) -> Option<(Duration, u64)> {
 pub fn status_kb(pid: u32, field: &str) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     status.lines().find(|l| l.starts_with(field))?.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// What a process has used so far, summed over its threads: CPU time (ns,
+/// `/proc/<pid>/task/*/schedstat`), context switches (voluntary and not,
+/// `/proc/<pid>/task/*/status`: every time a thread went to sleep or was
+/// preempted, i.e. its wake-ups), and memory (`/proc/<pid>/status`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Usage {
+    /// CPU time on all threads (ns).
+    pub cpu_ns: u64,
+    /// Context switches of all threads.
+    pub switches: u64,
+    /// Resident memory now (bytes).
+    pub rss: u64,
+    /// Peak resident memory (bytes).
+    pub hwm: u64,
+}
+
+impl Usage {
+    /// Reads the usage of `pid`; `None` once it has exited.
+    pub fn of(pid: u32) -> Option<Self> {
+        let mut u = Self::default();
+        for task in std::fs::read_dir(format!("/proc/{pid}/task")).ok()?.flatten() {
+            let dir = task.path();
+            // A thread may end between the listing and the read.
+            if let Ok(s) = std::fs::read_to_string(dir.join("schedstat")) {
+                u.cpu_ns += s.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
+            }
+            if let Ok(s) = std::fs::read_to_string(dir.join("status")) {
+                for l in s.lines() {
+                    if let Some(v) = l
+                        .strip_prefix("voluntary_ctxt_switches:")
+                        .or_else(|| l.strip_prefix("nonvoluntary_ctxt_switches:"))
+                    {
+                        u.switches += v.trim().parse::<u64>().unwrap_or(0);
+                    }
+                }
+            }
+        }
+        u.rss = status_kb(pid, "VmRSS:")? * 1024;
+        u.hwm = status_kb(pid, "VmHWM:")? * 1024;
+        Some(u)
+    }
+
+    /// What was used between `earlier` and `self` (memory: `self`'s).
+    pub fn since(&self, earlier: &Self) -> Self {
+        Self {
+            cpu_ns: self.cpu_ns.saturating_sub(earlier.cpu_ns),
+            switches: self.switches.saturating_sub(earlier.switches),
+            rss: self.rss,
+            hwm: self.hwm,
+        }
+    }
+}
+
+/// A supervised child's restart schedule: 1 s, doubling to 30 s, back to
+/// 1 s once it has run for a minute.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Backoff {
+    /// When the next start is due, if the child is down.
+    pub due_ns: Option<u64>,
+    delay_ns: u64,
+    started_ns: u64,
+}
+
+const BACKOFF_MIN_NS: u64 = 1_000_000_000;
+const BACKOFF_MAX_NS: u64 = 30_000_000_000;
+const BACKOFF_RESET_NS: u64 = 60_000_000_000;
+
+impl Backoff {
+    /// A child started at `now_ns`.
+    pub fn started(now_ns: u64) -> Self {
+        Self { started_ns: now_ns, ..Self::default() }
+    }
+
+    /// The child exited at `now_ns`: schedules its restart and returns the delay.
+    pub fn exited(&mut self, now_ns: u64) -> Duration {
+        self.delay_ns = if now_ns - self.started_ns >= BACKOFF_RESET_NS || self.delay_ns == 0 {
+            BACKOFF_MIN_NS
+        } else {
+            (self.delay_ns * 2).min(BACKOFF_MAX_NS)
+        };
+        self.due_ns = Some(now_ns + self.delay_ns);
+        Duration::from_nanos(self.delay_ns)
+    }
+
+    /// Whether a restart is due at `now_ns` (then it counts as started).
+    pub fn due(&mut self, now_ns: u64) -> bool {
+        match self.due_ns {
+            Some(d) if now_ns >= d => {
+                self.due_ns = None;
+                self.started_ns = now_ns;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// A restart failed at `now_ns`: try again after the same delay.
+    pub fn retry(&mut self, now_ns: u64) {
+        self.due_ns = Some(now_ns + self.delay_ns.max(BACKOFF_MIN_NS));
+    }
+}
+
+/// Sends SIGTERM to every process of `procs` that still runs, then waits
+/// up to `grace` for all of them together, then SIGKILLs the rest.
+pub fn stop_all(procs: &mut [&mut Proc], grace: Duration) {
+    for p in procs.iter() {
+        if p.status.is_none() {
+            p.signal(libc::SIGTERM);
+        }
+    }
+    let end = shared::monotonic_ns() + grace.as_nanos() as u64;
+    for p in procs.iter_mut() {
+        let left = Duration::from_nanos(end.saturating_sub(shared::monotonic_ns()));
+        p.stop(left);
+    }
 }

@@ -21,9 +21,10 @@ use shared::{
     Topic, Truth, monotonic_ns, shutdown,
 };
 
-use crate::hlog::Hlog;
+use shared::args::{self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, EstimatorArgs};
+
 use crate::latency::{E2E, Latency, stage_ns};
-use crate::procs::{LogSpec, Proc, Stdout, binaries_dir, usage};
+use crate::procs::{Backoff, LogSpec, Proc, Stdout, binaries_dir, usage};
 use crate::report::{Record, SETTLE_S, Segment, SegmentTracker, format_segments};
 use crate::stream::PlotData;
 
@@ -327,10 +328,6 @@ impl Observer {
     }
 }
 
-fn arg(s: &str) -> String {
-    s.to_owned()
-}
-
 /// Fails if a process of `instance` runs already (the launcher's own lock
 /// is taken by the caller): one line naming the instance and the process.
 fn check_not_running(instance: &str, kinds: &[&str]) -> anyhow::Result<()> {
@@ -344,19 +341,6 @@ fn check_not_running(instance: &str, kinds: &[&str]) -> anyhow::Result<()> {
     }
     Ok(())
 }
-
-/// A supervised child's restart schedule: 1 s, doubling to 30 s, back to
-/// 1 s once it has run for a minute.
-#[derive(Debug, Clone, Copy, Default)]
-struct Backoff {
-    due_ns: Option<u64>,
-    delay_ns: u64,
-    started_ns: u64,
-}
-
-const BACKOFF_MIN_NS: u64 = 1_000_000_000;
-const BACKOFF_MAX_NS: u64 = 30_000_000_000;
-const BACKOFF_RESET_NS: u64 = 60_000_000_000;
 
 /// Runs the system until the scenario's end, `duration`, Ctrl-C, or (not
 /// supervised) a process failing; stops every process cleanly; writes and
@@ -379,15 +363,11 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     let timeline = (sim && opts.plots).then(|| dir.join("timeline.csv"));
     let mut obs = Observer::open(&node, &opts.instance, budget_ns, sim, timeline)?;
     let lossless = opts.lossless || matches!(opts.source, Source::Sim { fast: true, .. });
-    let common = |v: &mut Vec<String>| {
-        v.extend([arg("--instance"), opts.instance.clone()]);
-        v.extend([arg("--state-dir"), dir.display().to_string()]);
-        if let Some(c) = &opts.config {
-            v.extend([arg("--config"), c.display().to_string()]);
-        }
-        if lossless {
-            v.push(arg("--lossless"));
-        }
+    let common = shared::args::Common {
+        instance: opts.instance.clone(),
+        config: opts.config.clone(),
+        state_dir: Some(dir.clone()),
+        lossless,
     };
     let log = |name: &str| LogSpec {
         path: dir.join(format!("{name}.log")),
@@ -400,30 +380,17 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     let port = match &opts.source {
         Source::Sim { scenario, seed, profile, fast } => {
             let link = dir.join("tty");
-            let mut a = vec![
-                arg("--link"),
-                link.display().to_string(),
-                arg("--scenario"),
-                scenario.clone(),
-                arg("--seed"),
-                seed.to_string(),
-                arg("--profile"),
-                profile.clone(),
-                arg("--instance"),
-                opts.instance.clone(),
-                arg("--linger"),
-                arg("30"),
-            ];
-            if *fast {
-                a.push(arg("--fast"));
-            }
-            let mut p = Proc::start(
-                "board-sim",
-                &bins.join("board-sim"),
-                a,
-                Stdout::Piped,
-                log("board-sim"),
-            )?;
+            let a = BoardSimArgs {
+                link: Some(link.clone()),
+                fast: *fast,
+                scenario: scenario.clone(),
+                seed: *seed,
+                profile: profile.clone(),
+                instance: opts.instance.clone(),
+                linger: 30.0,
+                ..BoardSimArgs::default()
+            };
+            let mut p = Proc::start_typed(&bins, &a, Stdout::Piped, log("board-sim"))?;
             p.wait_line("ready")?;
             procs.push(p);
             // A simulated scenario starts from a fresh motor: a checkpoint or
@@ -437,54 +404,40 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
     };
     obs.attach()?;
 
-    let mut a = vec![arg("--screen")];
-    a.push(arg(match opts.screen {
-        Screen::Tui => "tui",
-        Screen::Plain => "plain",
-        Screen::Off => "off",
-    }));
-    if let Some(l) = &opts.log {
-        a.extend([arg("--log"), l.display().to_string()]);
-    }
-    common(&mut a);
+    let a = ClassifierArgs {
+        common: common.clone(),
+        screen: Some(match opts.screen {
+            Screen::Tui => args::Screen::Tui,
+            Screen::Plain => args::Screen::Plain,
+            Screen::Off => args::Screen::Off,
+        }),
+        log: opts.log.clone(),
+        ..ClassifierArgs::default()
+    };
     let out = if opts.screen == Screen::Off { Stdout::Null } else { Stdout::Inherit };
-    procs.push(Proc::start("classifier", &bins.join("classifier"), a, out, log("classifier"))?);
+    procs.push(Proc::start_typed(&bins, &a, out, log("classifier"))?);
 
-    let mut a = Vec::new();
-    common(&mut a);
-    procs.push(Proc::start(
-        "estimator",
-        &bins.join("estimator"),
-        a,
-        Stdout::Null,
-        log("estimator"),
-    )?);
+    let a = EstimatorArgs { common: common.clone(), ..EstimatorArgs::default() };
+    procs.push(Proc::start_typed(&bins, &a, Stdout::Null, log("estimator"))?);
 
-    let mut a = vec![
-        arg("--port"),
-        port.clone(),
-        arg("--record"),
-        dir.join("frames.csv").display().to_string(),
-    ];
-    common(&mut a);
-    if lossless {
+    let a = AcquisitionArgs {
+        common,
+        port: Some(port.clone()),
+        record: Some(dir.join("frames.csv")),
         // The estimator (and in simulation this launcher): all must see the first frame.
-        let n = if sim { 2 } else { 1 };
-        a.extend([arg("--wait-subscribers"), n.to_string()]);
-    }
-    procs.push(Proc::start(
-        "acquisition",
-        &bins.join("acquisition"),
-        a,
-        Stdout::Null,
-        log("acquisition"),
-    )?);
+        wait_subscribers: if !lossless {
+            0
+        } else if sim {
+            2
+        } else {
+            1
+        },
+        ..AcquisitionArgs::default()
+    };
+    procs.push(Proc::start_typed(&bins, &a, Stdout::Null, log("acquisition"))?);
 
-    let mut hlog = Hlog::open(&dir.join("latency.hlog"), opts.storage, dir)?;
     let start_ns = monotonic_ns();
-    let mut backoff: Vec<Backoff> =
-        procs.iter().map(|_| Backoff { started_ns: start_ns, ..Backoff::default() }).collect();
-    let mut interval_start_ns = start_ns;
+    let mut backoff: Vec<Backoff> = procs.iter().map(|_| Backoff::started(start_ns)).collect();
     let mut last_diag_ns = start_ns;
     let mut failure: Option<String> = None;
     let mut usage_seen: Vec<(&'static str, Option<(Duration, u64)>)> = Vec::new();
@@ -493,10 +446,6 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         let now = monotonic_ns();
         if n > 0 {
             last_diag_ns = now;
-        }
-        if now - interval_start_ns >= 1_000_000_000 {
-            write_interval(&mut hlog, &mut obs.latency, start_ns, interval_start_ns, now);
-            interval_start_ns = now;
         }
         if shutdown::requested() || obs.scenario_done() {
             break;
@@ -510,15 +459,13 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
             break;
         }
         for (p, b) in procs.iter_mut().zip(backoff.iter_mut()) {
-            if let Some(due) = b.due_ns {
-                if now >= due {
-                    b.due_ns = None;
-                    b.started_ns = now;
+            if b.due_ns.is_some() {
+                if b.due(now) {
                     match p.restart() {
                         Ok(()) => eprintln!("fdi: {} restarted (restart {})", p.name, p.restarts),
                         Err(e) => {
                             eprintln!("fdi: restarting {} failed ({e:#}); trying again", p.name);
-                            b.due_ns = Some(now + b.delay_ns);
+                            b.retry(now);
                         }
                     }
                 }
@@ -529,16 +476,11 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
                 failure = Some(format!("{} exited ({st}); see {}", p.name, p.log_path().display()));
                 break;
             }
-            b.delay_ns = if now - b.started_ns >= BACKOFF_RESET_NS || b.delay_ns == 0 {
-                BACKOFF_MIN_NS
-            } else {
-                (b.delay_ns * 2).min(BACKOFF_MAX_NS)
-            };
-            b.due_ns = Some(now + b.delay_ns);
+            let delay = b.exited(now);
             eprintln!(
                 "fdi: {} exited ({st}); restarting it in {:.0} s (see {})",
                 p.name,
-                b.delay_ns as f64 / 1e9,
+                delay.as_secs_f64(),
                 p.log_path().display()
             );
         }
@@ -559,8 +501,6 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         }
     }
     let _ = obs.poll(Duration::from_millis(1));
-    write_interval(&mut hlog, &mut obs.latency, start_ns, interval_start_ns, monotonic_ns());
-    drop(hlog);
     if let Some(mut w) = obs.timeline.take() {
         w.flush()?;
     }
@@ -674,22 +614,4 @@ pub fn run(opts: &RunOptions) -> anyhow::Result<RunResult> {
         anyhow::bail!(f);
     }
     Ok(result)
-}
-
-/// Writes the interval that began at `from_ns` and resets its histograms.
-fn write_interval(
-    hlog: &mut Hlog,
-    latency: &mut Latency,
-    start_ns: u64,
-    from_ns: u64,
-    now_ns: u64,
-) {
-    hlog.write_interval(
-        &latency.interval,
-        Duration::from_nanos(from_ns - start_ns),
-        Duration::from_nanos(now_ns.saturating_sub(from_ns)),
-    );
-    for h in &mut latency.interval {
-        h.reset();
-    }
 }

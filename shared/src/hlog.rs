@@ -81,6 +81,42 @@ impl Hlog {
     }
 }
 
+/// The histograms tagged `tag` in the interval log `path` whose intervals
+/// start in `[from, to)` (times since the log began), added up; `None` if
+/// the file cannot be read or holds no such interval.
+pub fn read_tag(path: &Path, tag: &str, from: Duration, to: Duration) -> Option<Histogram<u64>> {
+    use hdrhistogram::serialization::Deserializer;
+    use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+    let text = std::fs::read(path).ok()?;
+    let mut total: Option<Histogram<u64>> = None;
+    let mut de = Deserializer::new();
+    for entry in IntervalLogIterator::new(&text) {
+        let Ok(LogEntry::Interval(i)) = entry else { continue };
+        if i.tag().map(|t| t.as_str()) != Some(tag) {
+            continue;
+        }
+        let start = i.start_timestamp();
+        if start < from || start >= to {
+            continue;
+        }
+        use base64::Engine as _;
+        let encoded = i.encoded_histogram();
+        let Ok(bytes) = base64::engine::general_purpose::STANDARD.decode(encoded) else { continue };
+        let Ok(h) = de.deserialize::<u64, _>(&mut bytes.as_slice()) else { continue };
+        match &mut total {
+            Some(t) => {
+                let _ = t.add(&h);
+            }
+            None => {
+                let mut t = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).ok()?;
+                let _ = t.add(&h);
+                total = Some(t);
+            }
+        }
+    }
+    total
+}
+
 fn begin<'a, 'b>(
     out: &'a mut Vec<u8>,
     serializer: &'b mut V2DeflateSerializer,

@@ -347,6 +347,30 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Outlet<T> {
     }
 }
 
+/// The instances that have `topic` on this machine (under [`root`]): the
+/// `<instance>` of every publish-subscribe service `fdi/<instance>/<topic>`,
+/// sorted. `fdi top` finds the running instances with [`Topic::Stats`].
+pub fn instances_with(topic: Topic) -> Result<Vec<String>, IpcError> {
+    use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+    let config = config()?;
+    let mut found = Vec::new();
+    <ipc::Service as iceoryx2::service::Service>::list(&config, |s| {
+        if matches!(s.static_details.messaging_pattern(), MessagingPattern::PublishSubscribe(_))
+            && let Some(rest) = s.static_details.name().as_str().strip_prefix("fdi/")
+            && let Some((instance, t)) = rest.rsplit_once('/')
+            && t == topic.as_str()
+            && validate_instance(instance).is_ok()
+        {
+            found.push(instance.to_owned());
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| err("list services under", &root().display().to_string(), e))?;
+    found.sort();
+    found.dedup();
+    Ok(found)
+}
+
 /// The receiving end of a topic: a subscriber and the listener to block on.
 #[derive(Debug)]
 pub struct Inlet<T: core::fmt::Debug + ZeroCopySend + 'static> {
@@ -359,13 +383,44 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
     /// Opens (or creates) `fdi/<instance>/<topic>` for receiving.
     pub fn open(node: &Node<ipc::Service>, instance: &str, topic: Topic) -> Result<Self, IpcError> {
         let (name, service) = names(instance, topic)?;
+        Self::attach_to(node, name, &service)
+    }
+
+    /// Opens `fdi/<instance>/<topic>` for receiving only if it exists: an
+    /// observer (`fdi top`) never creates the service of an instance that
+    /// is gone.
+    pub fn open_existing(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        topic: Topic,
+    ) -> Result<Self, IpcError> {
+        let (name, service) = names(instance, topic)?;
+        let exists = ipc::Service::does_exist(
+            &service,
+            &config()?,
+            iceoryx2::prelude::MessagingPattern::PublishSubscribe,
+        )
+        .map_err(|e| err("look up", &name, e))?;
+        if !exists {
+            return Err(IpcError::new(format!(
+                "{name} does not exist (the instance is not running)"
+            )));
+        }
+        Self::attach_to(node, name, &service)
+    }
+
+    fn attach_to(
+        node: &Node<ipc::Service>,
+        name: String,
+        service: &ServiceName,
+    ) -> Result<Self, IpcError> {
         // The listener first: a sample published before it exists would
         // wait in the buffer with nobody woken for it.
-        let listener = event_service(node, &name, &service)?
+        let listener = event_service(node, &name, service)?
             .listener_builder()
             .create()
             .map_err(|e| err("create listener", &name, e))?;
-        let subscriber = pubsub_service::<T>(node, &name, &service)?
+        let subscriber = pubsub_service::<T>(node, &name, service)?
             .subscriber_builder()
             .buffer_size(SUBSCRIBER_BUFFER)
             .create()

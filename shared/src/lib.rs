@@ -23,6 +23,7 @@
 #![warn(missing_docs)]
 
 pub mod alloc_count;
+pub mod args;
 pub mod clock;
 pub mod config;
 pub mod hlog;

@@ -8,5 +8,6 @@ mod diagnosis;
 mod install;
 mod package;
 mod pipeline;
+mod plant;
 mod resilience;
 mod unattended;
