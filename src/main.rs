@@ -90,6 +90,21 @@ enum Cmd {
         #[arg(long)]
         count: Option<u64>,
     },
+    /// The systemd targets of a plant file: one `fdi@<instance>.target`
+    /// per `[[motor]]` (for `systemctl enable --now $(fdi units)`), or, with
+    /// --wants-dir, their links made there (the systemd generator does this
+    /// at every boot and `systemctl daemon-reload`).
+    Units {
+        /// The plant file. Default: the installed one, /etc/fdi/fdi.toml.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Make `DIR/fdi@<instance>.target` → the template unit for each motor.
+        #[arg(long)]
+        wants_dir: Option<PathBuf>,
+        /// Where the template unit fdi@.target is.
+        #[arg(long, default_value = "/lib/systemd/system")]
+        unit_dir: PathBuf,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -442,6 +457,36 @@ fn real_main() -> anyhow::Result<()> {
             print!("{}", fdi::bench::format(&b, &r));
         }
         Cmd::Top { plain, count } => fdi::top::run(plain, count)?,
+        Cmd::Units { config, wants_dir, unit_dir } => {
+            let path = config.unwrap_or_else(|| shared::config::config_dir().join("fdi.toml"));
+            let file = shared::ConfigFile::load(&path)?;
+            let targets: Vec<String> =
+                file.plant().iter().map(|m| format!("fdi@{}.target", m.instance)).collect();
+            match wants_dir {
+                None => {
+                    for t in &targets {
+                        println!("{t}");
+                    }
+                }
+                Some(dir) => {
+                    std::fs::create_dir_all(&dir)?;
+                    let template = unit_dir.join("fdi@.target");
+                    for t in &targets {
+                        let link = dir.join(t);
+                        if std::fs::symlink_metadata(&link).is_ok() {
+                            std::fs::remove_file(&link)?;
+                        }
+                        std::os::unix::fs::symlink(&template, &link).map_err(|e| {
+                            anyhow::anyhow!(
+                                "cannot link {} → {}: {e}",
+                                link.display(),
+                                template.display()
+                            )
+                        })?;
+                    }
+                }
+            }
+        }
         Cmd::Bench {
             what: Bench::Latency { duration, motors: Some(n), warmup, bin_dir, scenario, common },
         } => {

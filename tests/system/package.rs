@@ -114,6 +114,11 @@ const FILES: &[(&str, &str, Option<&str>)] = &[
     ),
     ("./lib/systemd/system/fdi@.target", "-rw-r--r--", Some("packaging/systemd/fdi@.target")),
     (
+        "./lib/systemd/system-generators/fdi-plant-generator",
+        "-rwxr-xr-x",
+        Some("packaging/systemd/fdi-plant-generator"),
+    ),
+    (
         "./lib/udev/rules.d/99-fdi-rs485.rules",
         "-rw-r--r--",
         Some("packaging/udev/99-fdi-rs485.rules"),

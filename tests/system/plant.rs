@@ -194,3 +194,35 @@ fn a_plant_file_without_motors_or_ports_is_refused_in_one_line() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("listed twice"), "{err}");
 }
+
+#[test]
+fn the_units_of_a_plant_are_one_target_per_motor() {
+    let dir = TempDir::new("plant-units");
+    let f = dir.join("plant.toml");
+    std::fs::write(
+        &f,
+        "[[motor]]\ninstance = \"pump1\"\nport = \"/dev/ttyUSB0\"\n[[motor]]\ninstance = \"fan2\"\nport = \"/dev/ttyUSB1\"\n",
+    )
+    .unwrap();
+    let out = Command::new(bin("fdi")).arg("units").arg("--config").arg(&f).output().unwrap();
+    assert!(out.status.success());
+    assert_eq!(String::from_utf8_lossy(&out.stdout), "fdi@pump1.target\nfdi@fan2.target\n");
+    // What the systemd generator does at boot.
+    let wants = dir.join("gen/multi-user.target.wants");
+    let st = Command::new(bin("fdi"))
+        .arg("units")
+        .arg("--config")
+        .arg(&f)
+        .arg("--wants-dir")
+        .arg(&wants)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    for m in ["pump1", "fan2"] {
+        let target = std::fs::read_link(wants.join(format!("fdi@{m}.target"))).unwrap();
+        assert_eq!(target, Path::new("/lib/systemd/system/fdi@.target"));
+    }
+    let generator = fdi_tests::repo_root().join("packaging/systemd/fdi-plant-generator");
+    let st = Command::new("sh").arg("-n").arg(&generator).status().unwrap();
+    assert!(st.success(), "the generator is valid sh");
+}
