@@ -372,22 +372,10 @@ fn main() {
     }
 }
 
-/// The launcher's own events (a paused log, a budget removal) on stderr:
-/// one line each, no colour unless stderr is a terminal; `RUST_LOG` filters
-/// (warn by default).
-fn init_logging() {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .init();
-}
-
 fn real_main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    init_logging();
+    // The launcher's own events (a paused log, a budget removal, a restart): warn by default.
+    shared::logging::init("warn");
     shared::shutdown::install()?;
     let pid = std::process::id();
     match cli.cmd {

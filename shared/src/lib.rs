@@ -30,6 +30,7 @@ pub mod hlog;
 pub mod ipc;
 pub mod latency;
 pub mod lock;
+pub mod logging;
 pub mod messages;
 pub mod paper;
 pub mod protocol;

@@ -3,13 +3,16 @@
 //! and a watchdog so a stuck test fails instead of hanging CI.
 #![warn(missing_docs)]
 
+pub use fdi_testkit::{Proc, TempDir, Watchdog, state_root, until, watchdog};
+
+/// A fresh instance name: `<tag>-<pid>-<n>`.
+pub fn instance(tag: &str) -> String {
+    fdi_testkit::unique(tag)
+}
+
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
-use std::time::Duration;
-
-static COUNTER: AtomicU32 = AtomicU32::new(0);
+use std::process::{Command, Stdio};
 
 /// The directory holding this test's build (`target/<profile>`).
 pub fn target_dir() -> PathBuf {
@@ -45,149 +48,6 @@ pub fn bin(name: &str) -> PathBuf {
     let path = target_dir().join(name);
     assert!(path.exists(), "{} not built", path.display());
     path
-}
-
-/// Where processes started without `--state-dir` keep their state
-/// (`STATE_DIRECTORY` is set to it, so the default is `<it>/<instance>`):
-/// under the temp dir, never `/var/lib/fdi`.
-pub fn state_root() -> PathBuf {
-    std::env::temp_dir().join("fdi-test-state")
-}
-
-/// A fresh instance name: `<tag>-<pid>-<n>`.
-pub fn instance(tag: &str) -> String {
-    format!("{tag}-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::SeqCst))
-}
-
-/// A temporary directory removed on drop.
-#[derive(Debug)]
-pub struct TempDir(PathBuf);
-
-impl TempDir {
-    /// Creates `/tmp/fdi-test-<tag>-<pid>-<n>`.
-    pub fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("fdi-test-{}", instance(tag)));
-        std::fs::create_dir_all(&p).expect("temp dir");
-        Self(p)
-    }
-
-    /// The directory.
-    pub fn path(&self) -> &Path {
-        &self.0
-    }
-
-    /// A path inside it.
-    pub fn join(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// A child process killed (SIGKILL) when dropped, and when the test
-/// process dies (PR_SET_PDEATHSIG).
-#[derive(Debug)]
-pub struct Proc {
-    /// The child.
-    pub child: Child,
-    /// Its name, for messages.
-    pub name: String,
-}
-
-impl Proc {
-    /// Spawns `cmd` with stdin closed and stdout piped, stderr inherited.
-    pub fn spawn(name: &str, mut cmd: Command) -> Self {
-        cmd.stderr(Stdio::inherit());
-        Self::spawn_keeping_stderr(name, cmd)
-    }
-
-    /// As [`Proc::spawn`], with stderr as `cmd` sets it (e.g. piped).
-    pub fn spawn_keeping_stderr(name: &str, mut cmd: Command) -> Self {
-        cmd.stdin(Stdio::null()).stdout(Stdio::piped());
-        cmd.env("STATE_DIRECTORY", state_root());
-        // The machine's /etc/fdi is not the test's (unless a test sets its own).
-        if !cmd.get_envs().any(|(k, _)| k == "FDI_CONFIG_DIR") {
-            cmd.env("FDI_CONFIG_DIR", std::env::temp_dir().join("fdi-test-no-etc"));
-        }
-        // SAFETY: prctl and umask are async-signal-safe; nothing else runs
-        // between fork and exec.
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                // iceoryx2 sets the whole process's umask to 0177 for a
-                // moment while it binds a socket (another test's thread):
-                // a child forked then would inherit it.
-                libc::umask(0o022);
-                Ok(())
-            });
-        }
-        let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {name}: {e}"));
-        Self { child, name: name.to_owned() }
-    }
-
-    /// Sends `sig` to the child.
-    pub fn signal(&self, sig: i32) {
-        // SAFETY: plain kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, sig) };
-    }
-
-    /// Reads stdout lines until one starts with `prefix`; returns it.
-    pub fn wait_line(&mut self, prefix: &str) -> String {
-        use std::io::BufRead;
-        let out = self.child.stdout.as_mut().expect("piped stdout");
-        let mut reader = std::io::BufReader::new(out);
-        let mut line = String::new();
-        loop {
-            line.clear();
-            let n = reader.read_line(&mut line).expect("reading child stdout");
-            assert!(n > 0, "{} exited before printing {prefix:?}", self.name);
-            if line.starts_with(prefix) {
-                return line.trim_end().to_owned();
-            }
-        }
-    }
-
-    /// Waits for the exit status.
-    pub fn wait(&mut self) -> std::process::ExitStatus {
-        self.child.wait().expect("wait")
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// Fails the whole test binary if the returned guard lives longer than
-/// `limit`: a hung test is a failure, never a hang. Not a timing assertion.
-pub fn watchdog(name: &str, limit: Duration) -> Watchdog {
-    let (tx, rx) = std::sync::mpsc::channel::<()>();
-    let name = name.to_owned();
-    std::thread::spawn(move || {
-        if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(limit) {
-            eprintln!("watchdog: test {name} still running after {limit:?}; aborting");
-            std::process::exit(101);
-        }
-    });
-    Watchdog(Some(tx))
-}
-
-/// Cancels its watchdog when dropped.
-#[derive(Debug)]
-pub struct Watchdog(Option<std::sync::mpsc::Sender<()>>);
-
-impl Drop for Watchdog {
-    fn drop(&mut self) {
-        if let Some(tx) = self.0.take() {
-            let _ = tx.send(());
-        }
-    }
 }
 
 /// Starts board-sim on a pseudo-terminal at `link`, waits for it to be up.

@@ -43,11 +43,7 @@ fn fdi_run(plant: &Path, state: &Path, extra: &[&str]) -> Proc {
 
 /// Waits (test side, in 200 ms steps) until `ok`, at most `limit`.
 fn wait_for(what: &str, limit: Duration, mut ok: impl FnMut() -> bool) {
-    let end = std::time::Instant::now() + limit;
-    while !ok() {
-        assert!(std::time::Instant::now() < end, "{what}: not within {limit:?}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    fdi_tests::until(what, limit, Duration::from_millis(200), || ok().then_some(()));
 }
 
 fn stop(mut p: Proc) -> (std::process::ExitStatus, String, String) {
