@@ -1,7 +1,7 @@
 //! The serial line behind a small trait, so a real port (RS-485 adapter), a
 //! pseudo-terminal and a test double are interchangeable.
 //!
-//! - [`Transport`]: write bytes, read with a timeout.
+//! - [`Transport`]: write bytes; wait until readable, read what has arrived.
 //! - [`FdTransport`]: any file descriptor (a pseudo-terminal's master side).
 //! - [`SerialTransport`]: a device opened with `serialport` at 19200 8N1.
 //! - [`Pty`]: a pseudo-terminal whose slave side is linked at a path, so
@@ -14,12 +14,28 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// A byte link.
+///
+/// The acquisition loop waits with [`Transport::wait_readable`] (or on its
+/// clock) and takes what has arrived with [`Transport::read_available`],
+/// which never blocks; [`Transport::read_timeout`] is the two together.
 pub trait Transport: Send {
     /// Writes all of `bytes`, blocking while the line (or reader) is behind.
     fn write_all(&mut self, bytes: &[u8]) -> io::Result<()>;
+    /// Waits until a byte can be read or `timeout` passes: true if one can
+    /// (a closed or vanished line is an error, not a timeout). A signal
+    /// ends the wait early with [`io::ErrorKind::Interrupted`].
+    fn wait_readable(&mut self, timeout: Duration) -> io::Result<bool>;
+    /// Reads what has arrived, without waiting: `Ok(0)` if nothing has. A
+    /// closed or vanished line is an error.
+    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize>;
     /// Reads what is there, waiting up to `timeout` for the first byte;
     /// `Ok(0)` on timeout. A closed or vanished line is an error.
-    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize>;
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+        if !self.wait_readable(timeout)? {
+            return Ok(0);
+        }
+        self.read_available(buf)
+    }
     /// A second handle on the same line (for a reader thread).
     fn try_clone_box(&self) -> io::Result<Box<dyn Transport>>;
 }
@@ -70,18 +86,38 @@ impl Transport for FdTransport {
         self.file.write_all(bytes)
     }
 
+    fn wait_readable(&mut self, timeout: Duration) -> io::Result<bool> {
+        wait_readable(&self.file, timeout)
+    }
+
+    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        // A blocking descriptor (board-sim's side of a pseudo-terminal, whose
+        // writes must block): ask first, so the read cannot block.
+        if !wait_readable(&self.file, Duration::ZERO)? {
+            return Ok(0);
+        }
+        self.read_ready(buf)
+    }
+
     fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
         if !wait_readable(&self.file, timeout)? {
             return Ok(0);
         }
-        match self.file.read(buf) {
-            Ok(0) => Err(io::Error::new(io::ErrorKind::UnexpectedEof, "line closed")),
-            other => other,
-        }
+        self.read_ready(buf)
     }
 
     fn try_clone_box(&self) -> io::Result<Box<dyn Transport>> {
         Ok(Box::new(Self { file: self.file.try_clone()? }))
+    }
+}
+
+impl FdTransport {
+    /// One read of a descriptor that poll(2) said is readable.
+    fn read_ready(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        match self.file.read(buf) {
+            Ok(0) => Err(io::Error::new(io::ErrorKind::UnexpectedEof, "line closed")),
+            other => other,
+        }
     }
 }
 
@@ -136,6 +172,12 @@ impl SerialTransport {
                 _ => format!("{e}; is another program holding it?"),
             },
         })?;
+        // Non-blocking reads: `read_available` takes what has arrived in one
+        // read(2) and never waits (serialport leaves the descriptor blocking).
+        set_nonblocking(port.as_raw_fd()).map_err(|e| PortOpenError {
+            path: path.to_owned(),
+            reason: format!("cannot make it non-blocking ({e})"),
+        })?;
         Ok(Self { port })
     }
 
@@ -178,6 +220,18 @@ struct SerialStruct {
 
 const ASYNC_LOW_LATENCY: libc::c_int = 1 << 13;
 
+/// Sets O_NONBLOCK on `fd` (and every descriptor that shares its open file).
+fn set_nonblocking(fd: i32) -> io::Result<()> {
+    // SAFETY: F_GETFL / F_SETFL on a descriptor we own; no memory involved.
+    unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        if flags < 0 || libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) < 0 {
+            return Err(io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
 /// Whether the driver of `fd` passes bytes on at once (ASYNC_LOW_LATENCY
 /// set). `ENOTTY` for a line that is no UART (a pseudo-terminal).
 pub fn low_latency_state(fd: i32) -> io::Result<bool> {
@@ -211,21 +265,32 @@ fn set_low_latency(fd: i32) -> io::Result<()> {
 
 impl Transport for SerialTransport {
     fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
+        // serialport's write waits for room (poll(2), its timeout) before each
+        // write(2), so the descriptor being non-blocking changes nothing here.
         self.port.write_all(bytes)?;
         self.port.flush()
     }
 
-    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
+    fn wait_readable(&mut self, timeout: Duration) -> io::Result<bool> {
         // poll(2) ourselves: it reports a vanished device (POLLHUP / POLLERR),
         // which serialport's read with timeout would take for a quiet line.
-        if !wait_readable(&self.port, timeout)? {
-            return Ok(0);
-        }
-        match self.port.read(buf) {
-            Ok(0) => Err(io::Error::new(io::ErrorKind::UnexpectedEof, "line closed")),
-            Ok(n) => Ok(n),
-            Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
-            Err(e) => Err(e),
+        wait_readable(&self.port, timeout)
+    }
+
+    fn read_available(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        // One read(2) of the non-blocking descriptor (see `open`), not
+        // serialport's read, which polls first: one system call, not two.
+        // SAFETY: `buf` is valid for writes of `buf.len()` bytes for the call.
+        let n = unsafe { libc::read(self.port.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
+        match n {
+            0 if !buf.is_empty() => {
+                Err(io::Error::new(io::ErrorKind::UnexpectedEof, "line closed"))
+            }
+            n if n >= 0 => Ok(n as usize),
+            _ => {
+                let e = io::Error::last_os_error();
+                if e.kind() == io::ErrorKind::WouldBlock { Ok(0) } else { Err(e) }
+            }
         }
     }
 
@@ -330,6 +395,42 @@ mod tests {
         assert_eq!(got, [9, 8]);
         drop(pty);
         assert!(!link.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_serial_port_reads_what_has_arrived_without_waiting_and_sees_a_hang_up() {
+        let dir = std::env::temp_dir().join(format!("fdi-pty-nb-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let link = dir.join("tty");
+        let mut pty = Pty::open_linked(&link).unwrap();
+        let mut master = pty.take_master().unwrap();
+        let mut port = SerialTransport::open(link.to_str().unwrap(), 19_200).unwrap();
+        let mut buf = [0u8; 64];
+        // Nothing there: at once, nothing.
+        assert_eq!(port.read_available(&mut buf).unwrap(), 0);
+        assert!(!port.wait_readable(Duration::from_millis(1)).unwrap());
+        master.write_all(&[1, 2, 3, 4, 5]).unwrap();
+        assert!(port.wait_readable(Duration::from_secs(5)).unwrap());
+        // Everything that has arrived, in one read (the pty may pass it on in pieces).
+        let mut got = Vec::new();
+        while got.len() < 5 {
+            assert!(port.wait_readable(Duration::from_secs(5)).unwrap(), "timed out");
+            let n = port.read_available(&mut buf).unwrap();
+            got.extend_from_slice(&buf[..n]);
+        }
+        assert_eq!(got, [1, 2, 3, 4, 5]);
+        assert_eq!(port.read_available(&mut buf).unwrap(), 0);
+        // Writes still block for room as before (the command reader's side).
+        port.write_all(&[7]).unwrap();
+        assert_eq!(master.read_timeout(&mut buf, Duration::from_secs(5)).unwrap(), 1);
+        // The other side goes away: an error, not a quiet line.
+        drop(master);
+        drop(pty);
+        let waited = port.wait_readable(Duration::from_secs(5));
+        let read = port.read_available(&mut buf);
+        assert!(waited.is_err() || read.is_err(), "{waited:?} {read:?}");
+        assert!(read.is_err(), "{read:?}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -687,7 +687,6 @@ impl<T: Send + 'static> LogThread<T> {
                     next = next.max(crate::monotonic_ns().saturating_sub(DRAIN_INTERVAL_NS));
                 }
             }
-            drop(write);
             if let Err(e) = log.sync() {
                 tracing::warn!("{} {}: sync at exit failed ({e})", log.what, log.path.display());
             }
