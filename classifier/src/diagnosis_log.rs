@@ -24,14 +24,13 @@
 //! or version) is rotated out, not appended to; a full disk pauses the log
 //! and counts the rows not written (see [`shared::storage`]).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use shared::{Diagnosis, LogStats, LogThread, RotatingLog, StorageConfig};
 
 use crate::error::LogError;
-use crate::fmt::{class_label, push_prob, push_r2};
+use crate::fmt::{push_class, push_fixed, push_int, push_prob, push_r2};
 use crate::warm::WarmState;
 
 /// The header line (without newline) for a model of `n_classes` classes.
@@ -48,14 +47,21 @@ pub fn header(n_classes: usize) -> String {
 }
 
 /// Appends the line of `d` (with its newline) to `buf`. `motor_time_s`:
-/// NaN if unknown. Allocates nothing once `buf` has grown.
+/// NaN if unknown. Allocates nothing once `buf` has grown. The numbers go
+/// through [`crate::fmt::push_fixed`]: the same bytes as `{:.N}`, cheaper.
 pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes: usize) {
     let n = n_classes.min(d.n_classes as usize);
-    let _ = write!(buf, "{},", d.seq);
+    push_int(buf, d.seq);
+    buf.push(b',');
     if motor_time_s.is_finite() {
-        let _ = write!(buf, "{motor_time_s:.3}");
+        push_fixed(buf, motor_time_s, 3);
     }
-    let _ = write!(buf, ",{:.6},{:.8},{}", d.r_ohm, d.ke_v_per_rpm, class_label(d.reported_class));
+    buf.push(b',');
+    push_fixed(buf, d.r_ohm, 6);
+    buf.push(b',');
+    push_fixed(buf, d.ke_v_per_rpm, 8);
+    buf.push(b',');
+    push_class(buf, d.reported_class);
     for i in 0..n_classes {
         buf.push(b',');
         if i < n {
@@ -65,12 +71,19 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
     buf.push(b',');
     let s = &d.stamps;
     if s.sample_ns != 0 && s.diagnosis_published_ns >= s.sample_ns {
-        let _ = write!(buf, "{:.1}", (s.diagnosis_published_ns - s.sample_ns) as f64 / 1e3);
+        push_fixed(buf, (s.diagnosis_published_ns - s.sample_ns) as f64 / 1e3, 1);
     }
     let nearest = nearest(d, n);
-    let _ = write!(buf, ",{},{},", class_label(d.instant_class), nearest);
+    buf.push(b',');
+    push_class(buf, d.instant_class);
+    buf.push(b',');
+    push_int(buf, nearest);
+    buf.push(b',');
     push_r2(buf, if n > 0 { d.mahalanobis2[nearest] } else { f64::NAN });
-    let _ = write!(buf, ",{},{}", s.sample_ns, d.state().as_str());
+    buf.push(b',');
+    push_int(buf, s.sample_ns);
+    buf.push(b',');
+    buf.extend_from_slice(d.state().as_str().as_bytes());
     // the change state and how sure the estimate is (empty where unknown)
     for v in [d.r20_norm_ohm, d.i_mean_a, d.winding_c] {
         push_num(buf, v, 5);
@@ -81,15 +94,19 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
     }
     buf.push(b',');
     if d.since_change != u64::MAX {
-        let _ = write!(buf, "{:.2}", d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S);
+        push_fixed(buf, d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S, 2);
     }
-    let _ = writeln!(buf, ",{},{:.3}", d.changes, d.change_level[0].max(d.change_level[1]));
+    buf.push(b',');
+    push_int(buf, d.changes);
+    buf.push(b',');
+    push_fixed(buf, d.change_level[0].max(d.change_level[1]), 3);
+    buf.push(b'\n');
 }
 
 fn push_num(buf: &mut Vec<u8>, v: f64, decimals: usize) {
     buf.push(b',');
     if v.is_finite() {
-        let _ = write!(buf, "{v:.decimals$}");
+        push_fixed(buf, v, decimals);
     }
 }
 
@@ -199,6 +216,7 @@ fn nearest(d: &Diagnosis, n: usize) -> usize {
 mod tests {
     use super::*;
     use shared::{CLASS_NONE, CLASS_UNKNOWN, DiagnosisState, Stamps};
+    use std::io::Write;
 
     fn diagnosis(seq: u64, reported: i32) -> Diagnosis {
         let state = match reported {
@@ -265,6 +283,123 @@ mod tests {
             (r[1][15].as_str(), r[2][15].as_str(), r[3][15].as_str()),
             ("changing", "ok", "unknown")
         );
+    }
+
+    /// The row as it was written with `write!` before [`format_row`] had
+    /// its own number formatting: the bytes must not change.
+    fn reference_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes: usize) {
+        use crate::fmt::class_label;
+        let n = n_classes.min(d.n_classes as usize);
+        let _ = write!(buf, "{},", d.seq);
+        if motor_time_s.is_finite() {
+            let _ = write!(buf, "{motor_time_s:.3}");
+        }
+        let _ =
+            write!(buf, ",{:.6},{:.8},{}", d.r_ohm, d.ke_v_per_rpm, class_label(d.reported_class));
+        for i in 0..n_classes {
+            buf.push(b',');
+            if i < n {
+                let p = d.posteriors[i];
+                let _ = if p == 0.0 || p >= 1e-4 {
+                    write!(buf, "{p:.6}")
+                } else {
+                    write!(buf, "{p:.3e}")
+                };
+            }
+        }
+        buf.push(b',');
+        let s = &d.stamps;
+        if s.sample_ns != 0 && s.diagnosis_published_ns >= s.sample_ns {
+            let _ = write!(buf, "{:.1}", (s.diagnosis_published_ns - s.sample_ns) as f64 / 1e3);
+        }
+        let nearest = nearest(d, n);
+        let _ = write!(buf, ",{},{},", class_label(d.instant_class), nearest);
+        let r2 = if n > 0 { d.mahalanobis2[nearest] } else { f64::NAN };
+        let _ = if r2 < 1e6 { write!(buf, "{r2:.4}") } else { write!(buf, "{r2:.4e}") };
+        let _ = write!(buf, ",{},{}", s.sample_ns, d.state().as_str());
+        let num = |buf: &mut Vec<u8>, v: f64, decimals: usize| {
+            buf.push(b',');
+            if v.is_finite() {
+                let _ = write!(buf, "{v:.decimals$}");
+            }
+        };
+        for v in [d.r20_norm_ohm, d.i_mean_a, d.winding_c] {
+            num(buf, v, 5);
+        }
+        for k in 0..2 {
+            num(buf, d.features[k], 6);
+            num(buf, d.feature_sd[k], 6);
+        }
+        buf.push(b',');
+        if d.since_change != u64::MAX {
+            let _ =
+                write!(buf, "{:.2}", d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S);
+        }
+        let _ = writeln!(buf, ",{},{:.3}", d.changes, d.change_level[0].max(d.change_level[1]));
+    }
+
+    fn any_f64() -> impl proptest::strategy::Strategy<Value = f64> {
+        use proptest::prelude::*;
+        prop_oneof![
+            proptest::num::f64::ANY,
+            -10.0f64..10.0,
+            0.0f64..1e-3,
+            Just(f64::NAN),
+            Just(0.0),
+            Just(-0.0),
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(5_000))]
+
+        #[test]
+        fn rows_are_byte_identical_to_the_write_macro_rows(
+            seq in proptest::num::u64::ANY,
+            t in any_f64(),
+            r in any_f64(),
+            ke in any_f64(),
+            reported in -2i32..8,
+            instant in -2i32..8,
+            n_classes in 1u32..=8,
+            state in 0u8..6,
+            posteriors in proptest::collection::vec(any_f64(), 8),
+            r2 in proptest::collection::vec(any_f64(), 8),
+            rest in proptest::collection::vec(any_f64(), 9),
+            sample_ns in proptest::num::u64::ANY,
+            latency_ns in 0u64..100_000_000,
+            since_change in proptest::num::u64::ANY,
+            changes in proptest::num::u64::ANY,
+        ) {
+            let mut d = Diagnosis {
+                seq,
+                r_ohm: r,
+                ke_v_per_rpm: ke,
+                n_classes,
+                reported_class: reported,
+                instant_class: instant,
+                state,
+                r20_norm_ohm: rest[0],
+                i_mean_a: rest[1],
+                winding_c: rest[2],
+                features: [rest[3], rest[4]],
+                feature_sd: [rest[5], rest[6]],
+                change_level: [rest[7], rest[8]],
+                since_change: if since_change % 3 == 0 { u64::MAX } else { since_change % 1_000_000_000 },
+                changes,
+                ..Diagnosis::default()
+            };
+            d.posteriors.copy_from_slice(&posteriors);
+            d.mahalanobis2.copy_from_slice(&r2);
+            d.stamps.sample_ns = if sample_ns % 5 == 0 { 0 } else { sample_ns / 2 };
+            d.stamps.diagnosis_published_ns = d.stamps.sample_ns.saturating_add(latency_ns);
+            for n in [5, n_classes as usize] {
+                let (mut ours, mut want) = (Vec::new(), Vec::new());
+                format_row(&mut ours, &d, t, n);
+                reference_row(&mut want, &d, t, n);
+                proptest::prop_assert_eq!(String::from_utf8_lossy(&ours), String::from_utf8_lossy(&want));
+            }
+        }
     }
 
     #[test]

@@ -29,7 +29,9 @@
 //!   restart reports it again at once.
 //! - [`Monitor`] and [`dashboard::render`]: what the screen shows.
 //! - [`Settings`] from [`ClassifierConfig`] (the `[classifier]` table) and
-//!   [`Overrides`] (the flags), then [`run`]: the process.
+//!   [`Overrides`] (the flags), then [`run`]: the process, which feeds the
+//!   state machine [`Classifier`] (estimates, link health, a tick a second;
+//!   diagnoses and the instance's [`shared::Stats`] out through [`Outputs`]).
 //! - [`train()`] and [`classify_file`]: the `train` and `classify` subcommands.
 #![warn(missing_docs)]
 
@@ -42,6 +44,7 @@ pub mod diagnosis_log;
 mod error;
 mod fmt;
 mod hysteresis;
+mod latency_log;
 pub mod logging;
 pub mod model;
 mod offline;
@@ -62,6 +65,6 @@ pub use hysteresis::{DEFAULT_HOLD, Hysteresis};
 pub use model::{ClassEntry, ClassView, Feature, Model};
 pub use offline::{classify_file, classify_stream};
 pub use screen::{Counters, History, Monitor, Percentiles, View, dashboard};
-pub use service::{RunSummary, run};
+pub use service::{Classifier, Outputs, RunSummary, run};
 pub use train::{Priors, Trainer, train, train_from_reader};
 pub use warm::{WarmState, model_identity};

@@ -1,18 +1,37 @@
-//! The classifier process: subscribe to estimates (and link health), block
-//! on an iceoryx2 wait set, diagnose each estimate, publish, log, show.
+//! The classifier process: a state machine, [`Classifier`], that turns
+//! estimates, link health reports and a once-a-second tick into
+//! diagnoses, the instance's [`Stats`], the diagnosis log and
+//! `latency.hlog`; and [`run`], which feeds it from an iceoryx2 wait set.
+//!
+//! The machine does no I/O of its own beyond its logs: what it publishes
+//! goes through [`Outputs`] (iceoryx2 outlets in the process, a recorder in
+//! tests), and every step takes the time it happens at, so that tests
+//! drive it in-process, step by step.
+//!
+//! The frame path ([`Classifier::on_estimate`]) is Bayes, one publish, and
+//! plain stores: the log row is formatted on the log thread, the latency
+//! histograms are written to disk on their own thread, and the dashboard's
+//! [`Monitor`] is updated only while a screen is on. Nothing is allocated
+//! per estimate (`tests/alloc.rs`).
 
 use core::time::Duration;
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shared::{Diagnosis, DiagnosisState, Estimate, Inlet, InstanceLock, LinkHealth, Outlet, Topic};
+use shared::latency::Latency;
+use shared::{
+    CLASS_NONE, Delivery, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Inlet,
+    InstanceLock, IpcError, LatencySummary, LinkHealth, MAX_CLASSES, Outlet, Stats, Topic,
+};
 use tracing::{debug, error, info, trace, warn};
 
 use crate::config::{ScreenMode, Settings};
 use crate::diagnoser::Diagnoser;
 use crate::diagnosis_log::DiagnosisLog;
 use crate::error::RunError;
+use crate::latency_log::LatencyLog;
 use crate::logging::LogRing;
 use crate::screen::thread::{Output, ScreenThread};
 use crate::screen::tui::Tui;
@@ -34,18 +53,54 @@ const SECOND_NS: u64 = 1_000_000_000;
 /// Estimates diagnosed per wake before the loop looks at the shutdown flag:
 /// the subscriber's buffer.
 const BATCH: usize = shared::ipc::SUBSCRIBER_BUFFER;
+/// Stages the classifier records: all of [`shared::latency::STAGES`] but the
+/// last (the hop to a launcher, which only the launcher sees).
+const STAGES: usize = shared::latency::STAGES.len() - 1;
 
-/// The per-estimate state and its outputs.
-struct Core<'a> {
+/// Where the classifier's messages go.
+pub trait Outputs {
+    /// Publishes a diagnosis; returns how many subscribers received it.
+    fn diagnosis(&mut self, d: &Diagnosis) -> Result<usize, IpcError>;
+    /// Publishes the once-a-second summary; returns how many subscribers received it.
+    fn stats(&mut self, s: &Stats) -> Result<usize, IpcError>;
+}
+
+/// The process's outputs: `fdi/<instance>/diagnosis` and `fdi/<instance>/stats`.
+#[derive(Debug)]
+struct Outlets {
+    diagnosis: Outlet<Diagnosis>,
+    stats: Outlet<Stats>,
+}
+
+impl Outputs for Outlets {
+    fn diagnosis(&mut self, d: &Diagnosis) -> Result<usize, IpcError> {
+        self.diagnosis.send(*d)
+    }
+
+    fn stats(&mut self, s: &Stats) -> Result<usize, IpcError> {
+        self.stats.send(*s)
+    }
+}
+
+/// The classifier as a state machine: one step per estimate
+/// ([`Classifier::on_estimate`]), per link health report
+/// ([`Classifier::on_link`]) and per second ([`Classifier::on_tick`]), then
+/// [`Classifier::shutdown`]. See the module docs.
+#[derive(Debug)]
+pub struct Classifier<O: Outputs> {
+    out: O,
     diagnoser: Diagnoser,
     class_names: Vec<String>,
     counters: Counters,
-    monitor: Arc<Mutex<Monitor>>,
-    outlet: &'a Outlet<Diagnosis>,
+    /// Only while a screen is on.
+    monitor: Option<Arc<Mutex<Monitor>>>,
     log: DiagnosisLog,
-    instance: &'a str,
+    latency: Latency,
+    hlog: Option<LatencyLog>,
+    instance: String,
     model_id: u64,
     started_ns: u64,
+    pid: u32,
     last_seq: Option<u64>,
     last_reported: i32,
     last_state: DiagnosisState,
@@ -56,10 +111,110 @@ struct Core<'a> {
     stale_after_ms: u64,
     /// Estimates taken since the last tick.
     since_tick: u64,
+    /// The last diagnosis published (a heartbeat included).
+    last: Option<Diagnosis>,
+    /// When the last diagnosis of an estimate was published.
+    last_diagnosis_ns: u64,
+    /// Diagnoses of estimates published.
+    published: u64,
+    link: LinkHealth,
+    estimator: EstimatorCounters,
+    stats_seq: u64,
+    interval_start_ns: u64,
+    /// The last [`Stats`] published.
+    last_stats: Option<Stats>,
 }
 
-impl Core<'_> {
-    fn on_estimate(&mut self, e: &Estimate) {
+impl<O: Outputs> Classifier<O> {
+    /// A classifier for `settings`, started at `now_ns`, publishing on
+    /// `out`: resumes the warm state, opens the diagnosis log and
+    /// `<state_dir>/latency.hlog` (a failure of the latter is a warning).
+    /// `monitor`: the dashboard's, while a screen is on.
+    pub fn new(
+        settings: &Settings,
+        out: O,
+        monitor: Option<Arc<Mutex<Monitor>>>,
+        now_ns: u64,
+    ) -> Result<Self, RunError> {
+        let instance = settings.instance.as_str();
+        let model = &settings.model;
+        let model_id = model_identity(model);
+        let warm_path = settings.state_dir.join("classifier.state");
+        let prior = WarmState::resume(&warm_path, instance, model_id);
+        if prior != CLASS_NONE {
+            info!(
+                "warm start: class {} was reported before; it is reported again at the first estimate that agrees",
+                crate::fmt::class_label(prior)
+            );
+        }
+        let log = DiagnosisLog::open(
+            &settings.log,
+            model.n_classes(),
+            settings.storage,
+            &settings.state_dir,
+            settings.delivery == Delivery::Lossless,
+            Some(warm_path),
+        )?;
+        info!("diagnosis log {}", log.path().display());
+        let latency = Latency::new(settings.period_ms.saturating_mul(1_000_000));
+        let hlog_path = settings.state_dir.join("latency.hlog");
+        let hlog = match LatencyLog::open(
+            &hlog_path,
+            settings.storage,
+            &settings.state_dir,
+            &latency.interval,
+            now_ns,
+        ) {
+            Ok(h) => Some(h),
+            Err(e) => {
+                warn!("{e}; latency histograms are not saved (the stats topic still has them)");
+                None
+            }
+        };
+        Ok(Self {
+            out,
+            diagnoser: Diagnoser::new(model.clone(), settings.unknown_bound, settings.hold)
+                .with_staleness(settings.stale_after_ms, settings.period_ms)
+                .with_credibility(
+                    settings.credible_posterior,
+                    settings.settle_ms,
+                    settings.period_ms,
+                )
+                .with_prior(prior),
+            class_names: (0..model.n_classes()).map(|i| model.class_name(i).to_owned()).collect(),
+            counters: Counters::default(),
+            monitor,
+            log,
+            latency,
+            hlog,
+            instance: instance.to_owned(),
+            model_id,
+            started_ns: now_ns,
+            pid: std::process::id(),
+            last_seq: None,
+            last_reported: CLASS_NONE,
+            last_state: DiagnosisState::Changing,
+            last_error_ns: 0,
+            suppressed_errors: 0,
+            seconds: 0,
+            gaps_reported: 0,
+            stale_after_ms: settings.stale_after_ms,
+            since_tick: 0,
+            last: None,
+            last_diagnosis_ns: 0,
+            published: 0,
+            link: LinkHealth::default(),
+            estimator: EstimatorCounters::default(),
+            stats_seq: 0,
+            interval_start_ns: now_ns,
+            last_stats: None,
+        })
+    }
+
+    /// Estimate `e`, received at `now_ns` (its `estimate_received_ns`):
+    /// counts its sequence, diagnoses, publishes, logs, records the latency.
+    pub fn on_estimate(&mut self, e: &Estimate, now_ns: u64) {
+        self.since_tick += 1;
         let c = &mut self.counters;
         c.estimates += 1;
         if let Some(last) = self.last_seq {
@@ -74,24 +229,176 @@ impl Core<'_> {
         if !(e.r_ohm.is_finite() && e.ke_v_per_rpm.is_finite()) {
             c.nonfinite += 1;
         }
-        let (d, _) = self.diagnoser.diagnose(e, e.stamps.estimate_received_ns);
+        self.estimator = e.counters;
+        let (mut d, _) = self.diagnoser.diagnose(e, now_ns);
+        d.stamps.estimate_received_ns = now_ns;
         self.publish(d);
     }
 
-    /// Once a second without estimates: a `stale` heartbeat once the stale
-    /// time has passed.
-    fn on_quiet(&mut self, now_ns: u64) {
-        if let Some(d) = self.diagnoser.heartbeat(now_ns, self.started_ns) {
-            self.publish(d);
+    /// A link health report, received at `now_ns`.
+    pub fn on_link(&mut self, l: &LinkHealth, now_ns: u64) {
+        self.link = *l;
+        if let Some(m) = &self.monitor {
+            m.lock().unwrap_or_else(|e| e.into_inner()).record_link(l, now_ns);
         }
     }
 
-    /// Publishes, logs and shows `d`.
+    /// Once a second, at `now_ns`: a `stale` heartbeat if no estimate came
+    /// since the last tick and the stale time has passed; the interval's
+    /// latency histograms to `latency.hlog`; the [`Stats`]; every
+    /// [`STATS_EVERY_S`], gap warnings and statistics.
+    pub fn on_tick(&mut self, now_ns: u64) {
+        if std::mem::take(&mut self.since_tick) == 0
+            && let Some(d) = self.diagnoser.heartbeat(now_ns, self.started_ns)
+        {
+            self.publish(d);
+        }
+        self.refresh_log_counters();
+        if let Some(m) = &self.monitor {
+            m.lock().unwrap_or_else(|e| e.into_inner()).set_counters(self.counters);
+        }
+        let s = self.stats(now_ns);
+        match &mut self.hlog {
+            Some(h) => {
+                h.write(&mut self.latency.interval, self.interval_start_ns, now_ns);
+            }
+            None => self.latency.reset_interval(),
+        }
+        self.interval_start_ns = now_ns;
+        self.stats_seq += 1;
+        if let Err(err) = self.out.stats(&s) {
+            self.report_error(now_ns, || format!("stats {} not published: {err}", s.seq));
+        }
+        self.last_stats = Some(s);
+        self.seconds += 1;
+        if self.seconds.is_multiple_of(STATS_EVERY_S) {
+            self.every_ten_seconds(&s);
+        }
+    }
+
+    /// The [`Stats`] at `now_ns` (see [`Stats`] for the fields).
+    fn stats(&self, now_ns: u64) -> Stats {
+        let c = &self.counters;
+        let mut s = Stats {
+            seq: self.stats_seq,
+            t_ns: now_ns,
+            started_ns: self.started_ns,
+            pid: self.pid,
+            n_classes: self.class_names.len() as u32,
+            reported_class: CLASS_NONE,
+            instant_class: CLASS_NONE,
+            state: DiagnosisState::Changing as u8,
+            posterior: f64::NAN,
+            r_ohm: f64::NAN,
+            ke_v_per_rpm: f64::NAN,
+            r20_norm_ohm: f64::NAN,
+            i_mean_a: f64::NAN,
+            winding_c: f64::NAN,
+            change_level: [f64::NAN; 2],
+            since_change: u64::MAX,
+            last_diagnosis_ns: self.last_diagnosis_ns,
+            diagnoses: self.published,
+            seq_gaps: c.seq_gaps,
+            log_rows: c.log_rows,
+            log_errors: c.log_errors,
+            link: self.link,
+            estimator: self.estimator,
+            e2e_last: self.latency.e2e_interval(),
+            e2e_total: self.latency.e2e_total(),
+            deadline_misses: self.latency.deadline_misses,
+            ..Stats::default()
+        };
+        if let Some(d) = &self.last {
+            s.reported_class = d.reported_class;
+            s.instant_class = d.instant_class;
+            s.state = d.state;
+            s.r_ohm = d.r_ohm;
+            s.ke_v_per_rpm = d.ke_v_per_rpm;
+            s.r20_norm_ohm = d.r20_norm_ohm;
+            s.i_mean_a = d.i_mean_a;
+            s.winding_c = d.winding_c;
+            s.change_level = d.change_level;
+            s.since_change = d.since_change;
+            s.changes = d.changes;
+            s.last_seq = d.seq;
+            if self.published > 0 {
+                s.posterior = posterior(d);
+            }
+        }
+        s
+    }
+
+    /// The last [`Stats`] published.
+    pub fn last_stats(&self) -> Option<&Stats> {
+        self.last_stats.as_ref()
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// The outputs.
+    pub fn outputs(&self) -> &O {
+        &self.out
+    }
+
+    /// The outputs, to take what they hold (tests).
+    pub fn outputs_mut(&mut self) -> &mut O {
+        &mut self.out
+    }
+
+    /// Writes the last interval's histograms and every queued log row, stops
+    /// the writer threads; the counters at the end.
+    pub fn shutdown(mut self) -> RunSummary {
+        if let Some(mut h) = self.hlog.take() {
+            let now = shared::monotonic_ns().max(self.interval_start_ns);
+            if self.latency.interval.iter().any(|h| !h.is_empty()) {
+                h.write(&mut self.latency.interval, self.interval_start_ns, now);
+            }
+            if h.skipped() > 0 {
+                warn!("latency log: {} intervals not written (its writer was behind)", h.skipped());
+            }
+            h.finish();
+        }
+        let stats = self.log.stats().clone();
+        self.log.finish();
+        let not_written = stats.rows_not_written.load(Ordering::Relaxed);
+        let dropped = stats.rows_dropped.load(Ordering::Relaxed);
+        if not_written + dropped > 0 {
+            warn!(
+                "diagnosis log: {not_written} rows not written (disk), {dropped} dropped (queue full)"
+            );
+        }
+        let counters = Counters {
+            log_rows: stats.rows_written.load(Ordering::Relaxed),
+            log_errors: not_written + dropped,
+            ..self.counters
+        };
+        RunSummary { counters, reported_class: self.last_reported }
+    }
+
+    fn refresh_log_counters(&mut self) {
+        let stats = self.log.stats();
+        self.counters.log_rows = stats.rows_written.load(Ordering::Relaxed);
+        self.counters.log_errors = stats.rows_not_written.load(Ordering::Relaxed)
+            + stats.rows_dropped.load(Ordering::Relaxed);
+    }
+
+    /// Publishes, logs, records and shows `d`.
     fn publish(&mut self, mut d: Diagnosis) {
         d.stamps.diagnosis_published_ns = shared::monotonic_ns();
-        match self.outlet.send(d) {
-            Ok(0) => self.counters.unheard += 1,
-            Ok(_) => {}
+        let sent = self.out.diagnosis(&d);
+        let heartbeat = d.is_heartbeat();
+        match sent {
+            Ok(n) => {
+                if n == 0 {
+                    self.counters.unheard += 1;
+                }
+                if !heartbeat {
+                    self.published += 1;
+                }
+            }
             Err(err) => {
                 self.counters.publish_errors += 1;
                 self.report_error(d.stamps.diagnosis_published_ns, || {
@@ -99,18 +406,20 @@ impl Core<'_> {
                 });
             }
         }
+        if !heartbeat {
+            // Recorded after the send, so as not to delay it; the stamp is the same.
+            let stages = shared::latency::stage_ns(&d.stamps, d.stamps.sample_ns, 0);
+            self.latency.record(&stages[..STAGES]);
+            self.last_diagnosis_ns = d.stamps.diagnosis_published_ns;
+        }
         let t = self.diagnoser.motor_time_s(d.stamps.sample_ns);
         self.log.append(&d, t);
-        let stats = self.log.stats();
-        self.counters.log_rows = stats.rows_written.load(std::sync::atomic::Ordering::Relaxed);
-        self.counters.log_errors =
-            stats.rows_not_written.load(std::sync::atomic::Ordering::Relaxed)
-                + stats.rows_dropped.load(std::sync::atomic::Ordering::Relaxed);
-        {
-            let mut m = self.monitor.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(m) = &self.monitor {
+            let mut m = m.lock().unwrap_or_else(|e| e.into_inner());
             m.record(&d, t, self.diagnoser.hysteresis().reported_for());
             m.set_counters(self.counters);
         }
+        self.last = Some(d);
         let state = d.state();
         if state != self.last_state {
             match state {
@@ -141,8 +450,8 @@ impl Core<'_> {
             self.last_reported = d.reported_class;
             // The warm state is the last class actually named (stale and
             // changing name none, and keep the class before as the prior).
-            if d.reported_class != shared::CLASS_NONE {
-                self.log.save_warm(WarmState::new(self.instance, self.model_id, d.reported_class));
+            if d.reported_class != CLASS_NONE {
+                self.log.save_warm(WarmState::new(&self.instance, self.model_id, d.reported_class));
             }
         }
         trace!(
@@ -154,44 +463,8 @@ impl Core<'_> {
         );
     }
 
-    /// Diagnoses the estimates waiting in the subscriber, at most [`BATCH`]
-    /// (so that a lossless burst still lets the loop see a shutdown request);
-    /// returns whether more may be waiting.
-    fn take_estimates(&mut self, inlet: &Inlet<Estimate>) -> Result<bool, RunError> {
-        for _ in 0..BATCH {
-            let Some(sample) = inlet.receive()? else {
-                return Ok(false);
-            };
-            let mut e: Estimate = *sample;
-            drop(sample);
-            e.stamps.estimate_received_ns = shared::monotonic_ns();
-            self.since_tick += 1;
-            self.on_estimate(&e);
-        }
-        Ok(true)
-    }
-
-    /// Takes every waiting link health report; the last one counts.
-    fn take_link(&mut self, inlet: &Inlet<LinkHealth>) -> Result<(), RunError> {
-        let mut last = None;
-        while let Some(sample) = inlet.receive()? {
-            last = Some(*sample);
-        }
-        if let Some(l) = last {
-            self.monitor
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .record_link(&l, shared::monotonic_ns());
-        }
-        Ok(())
-    }
-
-    /// Once a second: every [`STATS_EVERY_S`], gap warnings and statistics.
-    fn on_second(&mut self) {
-        self.seconds += 1;
-        if !self.seconds.is_multiple_of(STATS_EVERY_S) {
-            return;
-        }
+    /// Every [`STATS_EVERY_S`]: gap warnings and statistics.
+    fn every_ten_seconds(&mut self, s: &Stats) {
         let c = self.counters;
         if c.seq_gaps > self.gaps_reported {
             warn!(
@@ -201,18 +474,20 @@ impl Core<'_> {
             );
             self.gaps_reported = c.seq_gaps;
         }
-        let e = self.monitor.lock().unwrap_or_else(|e| e.into_inner()).e2e();
+        let ms = |v: u64| v as f64 / 1e6;
+        let e: &LatencySummary = &s.e2e_total;
         debug!(
-            "stats: {} estimates, {} gaps, {} unheard, {} publish errors, {} log rows, {} log errors; latency ms p50 {:.3} p99 {:.3} max {:.3}",
+            "stats: {} estimates, {} gaps, {} unheard, {} publish errors, {} log rows, {} log errors; latency ms p50 {:.3} p99 {:.3} max {:.3}; {} deadline misses",
             c.estimates,
             c.seq_gaps,
             c.unheard,
             c.publish_errors,
             c.log_rows,
             c.log_errors,
-            e.p50,
-            e.p99,
-            e.max
+            ms(e.p50_ns),
+            ms(e.p99_ns),
+            ms(e.max_ns),
+            s.deadline_misses
         );
     }
 
@@ -232,6 +507,16 @@ impl Core<'_> {
     }
 }
 
+/// The posterior of the reported class, or of the most probable class
+/// while none is reported.
+fn posterior(d: &Diagnosis) -> f64 {
+    let n = (d.n_classes as usize).min(MAX_CLASSES);
+    match usize::try_from(d.reported_class) {
+        Ok(c) if c < n => d.posteriors[c],
+        _ => d.posteriors[..n].iter().copied().fold(f64::NAN, f64::max),
+    }
+}
+
 /// Runs the classifier process until SIGINT / SIGTERM (or `q` on the
 /// dashboard). `ring`: where the logs go while the dashboard is up (from
 /// [`crate::logging::init`]); its lines are written to stderr at the end.
@@ -247,6 +532,37 @@ fn ws_err(what: &str, e: impl core::fmt::Debug) -> RunError {
     RunError::WaitSet(format!("{what} failed ({e:?})"))
 }
 
+/// Diagnoses the estimates waiting in the subscriber, at most [`BATCH`] (so
+/// that a lossless burst still lets the loop see a shutdown request);
+/// returns whether more may be waiting.
+fn take_estimates<O: Outputs>(
+    core: &mut Classifier<O>,
+    inlet: &Inlet<Estimate>,
+) -> Result<bool, RunError> {
+    for _ in 0..BATCH {
+        let Some(sample) = inlet.receive()? else {
+            return Ok(false);
+        };
+        core.on_estimate(&sample, shared::monotonic_ns());
+    }
+    Ok(true)
+}
+
+/// Takes every waiting link health report; the last one counts.
+fn take_link<O: Outputs>(
+    core: &mut Classifier<O>,
+    inlet: &Inlet<LinkHealth>,
+) -> Result<(), RunError> {
+    let mut last = None;
+    while let Some(sample) = inlet.receive()? {
+        last = Some(*sample);
+    }
+    if let Some(l) = last {
+        core.on_link(&l, shared::monotonic_ns());
+    }
+    Ok(())
+}
+
 fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, RunError> {
     let instance = settings.instance.as_str();
     // One classifier per instance, before anything is published.
@@ -256,55 +572,25 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     let node = shared::ipc::node("classifier")?;
     let estimates = Inlet::<Estimate>::open(&node, instance, Topic::Estimates)?;
     let link = Inlet::<LinkHealth>::open(&node, instance, Topic::Link)?;
-    let outlet = Outlet::<Diagnosis>::open(&node, instance, Topic::Diagnosis, settings.delivery)?;
-    let model_id = model_identity(model);
-    let warm_path = settings.state_dir.join("classifier.state");
-    let prior = WarmState::resume(&warm_path, instance, model_id);
-    if prior != shared::CLASS_NONE {
-        info!(
-            "warm start: class {} was reported before; it is reported again at the first estimate that agrees",
-            crate::fmt::class_label(prior)
-        );
-    }
-    let log = DiagnosisLog::open(
-        &settings.log,
-        model.n_classes(),
-        settings.storage,
-        &settings.state_dir,
-        settings.delivery == shared::Delivery::Lossless,
-        Some(warm_path),
-    )?;
-    info!("diagnosis log {}", log.path().display());
-    let monitor = Arc::new(Mutex::new(Monitor::new(
-        instance,
-        model,
-        settings.unknown_bound,
-        settings.hold,
-        settings.chart_span_s,
-    )));
-    let mut core = Core {
-        diagnoser: Diagnoser::new(model.clone(), settings.unknown_bound, settings.hold)
-            .with_staleness(settings.stale_after_ms, settings.period_ms)
-            .with_credibility(settings.credible_posterior, settings.settle_ms, settings.period_ms)
-            .with_prior(prior),
-        class_names: (0..model.n_classes()).map(|i| model.class_name(i).to_owned()).collect(),
-        counters: Counters::default(),
-        monitor: monitor.clone(),
-        outlet: &outlet,
-        log,
-        instance,
-        model_id,
-        started_ns: shared::monotonic_ns(),
-        last_seq: None,
-        last_reported: shared::CLASS_NONE,
-        last_state: DiagnosisState::Changing,
-        last_error_ns: 0,
-        suppressed_errors: 0,
-        seconds: 0,
-        gaps_reported: 0,
-        stale_after_ms: settings.stale_after_ms,
-        since_tick: 0,
+    let outlets = Outlets {
+        diagnosis: Outlet::open(&node, instance, Topic::Diagnosis, settings.delivery)?,
+        stats: Outlet::open(&node, instance, Topic::Stats, Delivery::RealTime)?,
     };
+    let output = match settings.screen {
+        ScreenMode::Tui => Some(Output::Tui(Box::new(Tui::enter().map_err(RunError::Terminal)?))),
+        ScreenMode::Plain => Some(Output::Plain),
+        _ => None,
+    };
+    let monitor = output.is_some().then(|| {
+        Arc::new(Mutex::new(Monitor::new(
+            instance,
+            model,
+            settings.unknown_bound,
+            settings.hold,
+            settings.chart_span_s,
+        )))
+    });
+    let mut core = Classifier::new(settings, outlets, monitor.clone(), shared::monotonic_ns())?;
 
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -321,15 +607,12 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     // Inlet::open creates the subscriber before its listener: samples that
     // arrived in between came without a wake-up. Take them now (and once a
     // second, as a safety net against any lost notification).
-    let mut more = core.take_estimates(&estimates)?;
-    let output = match settings.screen {
-        ScreenMode::Tui => Some(Output::Tui(Box::new(Tui::enter().map_err(RunError::Terminal)?))),
-        ScreenMode::Plain => Some(Output::Plain),
+    let mut more = take_estimates(&mut core, &estimates)?;
+    let screen = match (output, &monitor) {
+        (Some(o), Some(m)) => {
+            Some(ScreenThread::spawn(o, m.clone(), ring).map_err(RunError::Terminal)?)
+        }
         _ => None,
-    };
-    let screen = match output {
-        Some(o) => Some(ScreenThread::spawn(o, monitor.clone(), ring).map_err(RunError::Terminal)?),
-        None => None,
     };
     // Last, from this thread: the screen and log threads are already
     // running and keep normal priority on any core.
@@ -339,7 +622,7 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     let mut watchdog = shared::supervisor::Watchdog::from_env();
     shared::supervisor::ready(&format!("fdi/{instance}/estimates → fdi/{instance}/diagnosis"));
     info!(
-        "classifier {instance}: model {} ({} classes on {}), unknown past r² {:.3}, hold {} estimates; fdi/{instance}/estimates → fdi/{instance}/diagnosis ({:?})",
+        "classifier {instance}: model {} ({} classes on {}), unknown past r² {:.3}, hold {} estimates; fdi/{instance}/estimates → fdi/{instance}/diagnosis ({:?}), fdi/{instance}/stats",
         model.name(),
         model.n_classes(),
         model.features().iter().map(|f| f.column()).collect::<Vec<_>>().join(", "),
@@ -353,7 +636,7 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
         watchdog.tick(shared::monotonic_ns());
         if more {
             // a burst left estimates waiting: take them before blocking again
-            match core.take_estimates(&estimates) {
+            match take_estimates(&mut core, &estimates) {
                 Ok(m) => more = m,
                 Err(e) => fatal = Some(e),
             }
@@ -365,23 +648,22 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
         } else {
             waitset.wait_and_process_once_with_timeout(
                 |id| {
+                    // The wait set only says which listener is ready: its
+                    // notification (one datagram) is consumed here, once.
                     let step = if id.has_event_from(&est_guard) {
                         estimates
                             .drain_events()
                             .map_err(RunError::from)
-                            .and_then(|()| core.take_estimates(&estimates))
+                            .and_then(|()| take_estimates(&mut core, &estimates))
                     } else if id.has_event_from(&link_guard) {
                         link.drain_events()
                             .map_err(RunError::from)
-                            .and_then(|()| core.take_link(&link))
+                            .and_then(|()| take_link(&mut core, &link))
                             .map(|()| false)
                     } else if id.has_event_from(&tick_guard) {
-                        core.on_second();
-                        let r =
-                            core.take_link(&link).and_then(|()| core.take_estimates(&estimates));
-                        if std::mem::take(&mut core.since_tick) == 0 {
-                            core.on_quiet(shared::monotonic_ns());
-                        }
+                        let r = take_link(&mut core, &link)
+                            .and_then(|()| take_estimates(&mut core, &estimates));
+                        core.on_tick(shared::monotonic_ns());
                         r
                     } else {
                         Ok(false)
@@ -410,6 +692,7 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
             if let Some(s) = screen {
                 s.stop(Duration::from_secs(2));
             }
+            let _ = core.shutdown();
             return Err(e);
         }
     }
@@ -417,22 +700,8 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     if let Some(s) = screen {
         s.stop(Duration::from_secs(2));
     }
-    let stats = core.log.stats().clone();
-    let c = core.counters;
-    let log = core.log;
-    log.finish();
-    let not_written = stats.rows_not_written.load(std::sync::atomic::Ordering::Relaxed);
-    let dropped = stats.rows_dropped.load(std::sync::atomic::Ordering::Relaxed);
-    if not_written + dropped > 0 {
-        warn!(
-            "diagnosis log: {not_written} rows not written (disk), {dropped} dropped (queue full)"
-        );
-    }
-    let c = Counters {
-        log_rows: stats.rows_written.load(std::sync::atomic::Ordering::Relaxed),
-        log_errors: not_written + dropped,
-        ..c
-    };
+    let summary = core.shutdown();
+    let c = summary.counters;
     info!(
         "classifier {instance} stopped ({}): {} estimates, {} missing by gaps, {} log rows, {} publish errors, {} log errors",
         match shared::shutdown::signal() {
@@ -446,5 +715,5 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
         c.publish_errors,
         c.log_errors
     );
-    Ok(RunSummary { counters: c, reported_class: core.last_reported })
+    Ok(summary)
 }

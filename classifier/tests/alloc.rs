@@ -1,40 +1,67 @@
-//! Nothing is allocated per estimate on the diagnosis path: diagnose, the
-//! hand-over of the log line to its writer thread, screen state. (The
-//! counter counts this thread only: the writer formats on its own.)
-//! (Its own test binary, for its counting global allocator.)
+//! Nothing is allocated per estimate on the diagnosis path — diagnose,
+//! publish, the hand-over of the log line to its writer thread, the latency
+//! histograms, the dashboard's monitor (a screen on) — nor by the tick once
+//! a second (the stats, the hand-over of the interval to the latency log's
+//! thread). (The counter counts this thread only: the writers format on
+//! their own.) (Its own test binary, for its counting global allocator.)
 
-use classifier::{Diagnoser, DiagnosisLog, Model, Monitor};
+use std::sync::{Arc, Mutex};
+
+use classifier::{
+    Classifier, ClassifierConfig, Model, Monitor, Outputs, Overrides, ScreenMode, Settings,
+};
 use shared::alloc_count::{Counting, allocations_in};
-use shared::{Estimate, Stamps};
+use shared::{Diagnosis, Estimate, IpcError, Stamps, Stats};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// Outputs that take the messages and keep the last of each.
+#[derive(Debug, Default)]
+struct Last {
+    diagnosis: Diagnosis,
+    stats: Stats,
+}
+
+impl Outputs for Last {
+    fn diagnosis(&mut self, d: &Diagnosis) -> Result<usize, IpcError> {
+        self.diagnosis = *d;
+        Ok(1)
+    }
+
+    fn stats(&mut self, s: &Stats) -> Result<usize, IpcError> {
+        self.stats = *s;
+        Ok(1)
+    }
+}
+
 #[test]
 fn steady_state_path_allocates_nothing() {
-    let model = Model::paper();
     let dir = tempfile::tempdir().unwrap();
-    let log = DiagnosisLog::open(
-        &dir.path().join("d.csv"),
-        model.n_classes(),
-        shared::StorageConfig::default(),
-        dir.path(),
-        // Real time: the hand-over never waits. (A lossless wait on a full
-        // queue sets up the thread's waiting context once, on first use.)
-        false,
-        None,
-    )
-    .unwrap();
-    let mut monitor = Monitor::new("motor0", &model, 10.828, 50, 600);
-    let mut sut = Diagnoser::new(model, 10.828, 50);
-    let mut step = |k: u64| {
+    let o = Overrides {
+        model: Some("paper".into()),
+        screen: Some(ScreenMode::Off),
+        ..Overrides::default()
+    };
+    let settings =
+        Settings::resolve("alloc-test", &ClassifierConfig::default(), None, &o, dir.path())
+            .unwrap();
+    let model = Model::paper();
+    let monitor = Arc::new(Mutex::new(Monitor::new("alloc-test", &model, 10.828, 50, 600)));
+    let t0 = shared::monotonic_ns();
+    let mut sut = Classifier::new(&settings, Last::default(), Some(monitor), t0).unwrap();
+    let step = |sut: &mut Classifier<Last>, k: u64| {
         // sweep over every class and past them, in 20 ms steps of motor time
         let r = 2.0 + (k % 700) as f64 * 0.002;
+        let sample_ns = t0 + k * 20_000_000;
         let e = Estimate {
             seq: k,
             stamps: Stamps {
-                sample_ns: 1_000_000_000 + k * 20_000_000,
-                estimate_published_ns: 1_006_000_000 + k * 20_000_000,
+                sample_ns,
+                last_byte_ns: sample_ns + 5_729_000,
+                frame_published_ns: sample_ns + 5_800_000,
+                frame_received_ns: sample_ns + 5_850_000,
+                estimate_published_ns: sample_ns + 6_000_000,
                 ..Stamps::default()
             },
             r_ohm: r,
@@ -43,21 +70,24 @@ fn steady_state_path_allocates_nothing() {
             r_norm_var: 1e-4 / (1 + k % 500) as f64,
             since_change: k % 500,
             ke_v_per_rpm: 0.0295,
+            updated: 1,
             ..Estimate::default()
         };
-        let (mut d, _) = sut.diagnose(&e, 1);
-        d.stamps.diagnosis_published_ns = shared::monotonic_ns();
-        let t = sut.motor_time_s(d.stamps.sample_ns);
-        log.append(&d, t);
-        monitor.record(&d, t, sut.hysteresis().reported_for());
+        sut.on_estimate(&e, sample_ns + 6_100_000);
+        if k % 50 == 49 {
+            sut.on_tick(sample_ns + 6_200_000);
+        }
     };
     for k in 0..3_000 {
-        step(k);
+        step(&mut sut, k);
     }
     let n = allocations_in(|| {
         for k in 3_000..10_000 {
-            step(k);
+            step(&mut sut, k);
         }
     });
     assert_eq!(n, 0, "allocations");
+    assert_eq!(sut.outputs().diagnosis.seq, 9_999);
+    assert_eq!(sut.outputs().stats.seq, 199);
+    sut.shutdown();
 }

@@ -31,9 +31,9 @@ pub struct Counters {
     pub publish_errors: u64,
     /// Diagnoses published with no subscriber to receive them.
     pub unheard: u64,
-    /// Log lines that could not be written.
+    /// Log lines that could not be written (as of the last tick, and at the end).
     pub log_errors: u64,
-    /// Log lines written.
+    /// Log lines written (as of the last tick, and at the end).
     pub log_rows: u64,
 }
 
@@ -107,7 +107,8 @@ impl History {
     }
 }
 
-/// Everything the screen shows, updated per estimate without allocating.
+/// Everything the screen shows, updated per estimate without allocating
+/// (by the classifier only while a screen is on).
 #[derive(Debug)]
 pub struct Monitor {
     instance: String,

@@ -1,7 +1,10 @@
-//! Integration tests of the `classifier` binary: a module per topic.
+//! Integration tests of the `classifier` binary (and, in `machine`, of its
+//! state machine driven in-process): a module per topic.
 
 mod cli;
+mod machine;
 mod process;
+mod stats;
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
