@@ -10,7 +10,7 @@ use std::time::{Duration, SystemTime};
 use crate::storage::LogOpenError;
 use crate::{RotatingLog, StorageConfig};
 use hdrhistogram::Histogram;
-use hdrhistogram::serialization::V2DeflateSerializer;
+use hdrhistogram::serialization::{Serializer, V2Serializer};
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
 
 /// Tags of the stages, in [`crate::latency::STAGES`] order.
@@ -29,7 +29,7 @@ pub const TAGS: [&str; 8] = [
 pub struct Hlog {
     log: RotatingLog,
     start: SystemTime,
-    serializer: V2DeflateSerializer,
+    serializer: Deflate,
     scratch: Vec<u8>,
     header_len: usize,
 }
@@ -50,7 +50,7 @@ impl Hlog {
         state_dir: &Path,
     ) -> Result<Self, LogOpenError> {
         let start = SystemTime::now();
-        let mut serializer = V2DeflateSerializer::new();
+        let mut serializer = Deflate::new();
         let mut scratch = Vec::new();
         begin(&mut scratch, &mut serializer, start);
         let header = String::from_utf8_lossy(&scratch).trim_end_matches('\n').to_owned();
@@ -117,16 +117,77 @@ pub fn read_tag(path: &Path, tag: &str, from: Duration, to: Duration) -> Option<
     total
 }
 
+/// The cookie of a compressed V2 histogram (hdrhistogram's
+/// `V2_COMPRESSED_COOKIE`, not public there).
+const V2_COMPRESSED_COOKIE: u32 = 0x1c84_9304 | 0x10;
+
+/// hdrhistogram's compressed V2 format (cookie, length, zlib of the V2
+/// encoding), byte for byte what its `V2DeflateSerializer` writes and every
+/// HdrHistogram tool reads, but with one zlib stream kept and reset per
+/// histogram: hdrhistogram's makes a new compressor for each, about 150 µs
+/// apiece, most of the classifier's once-a-second cost.
+struct Deflate {
+    v2: V2Serializer,
+    raw: Vec<u8>,
+    out: Vec<u8>,
+    zlib: flate2::Compress,
+}
+
+impl Deflate {
+    fn new() -> Self {
+        Self {
+            v2: V2Serializer::new(),
+            raw: Vec::new(),
+            out: Vec::new(),
+            zlib: flate2::Compress::new(flate2::Compression::default(), true),
+        }
+    }
+}
+
+impl Serializer for Deflate {
+    type SerializeError = std::io::Error;
+
+    fn serialize<T: hdrhistogram::Counter, W: std::io::Write>(
+        &mut self,
+        h: &Histogram<T>,
+        writer: &mut W,
+    ) -> Result<usize, std::io::Error> {
+        self.raw.clear();
+        self.v2
+            .serialize(h, &mut self.raw)
+            .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+        self.out.clear();
+        self.out.extend_from_slice(&V2_COMPRESSED_COOKIE.to_be_bytes());
+        self.out.extend_from_slice(&[0; 4]);
+        self.zlib.reset();
+        loop {
+            self.out.reserve(self.raw.len() / 2 + 64);
+            let done = self.zlib.total_in() as usize;
+            let status = self
+                .zlib
+                .compress_vec(&self.raw[done..], &mut self.out, flate2::FlushCompress::Finish)
+                .map_err(std::io::Error::other)?;
+            if status == flate2::Status::StreamEnd {
+                break;
+            }
+        }
+        let len = u32::try_from(self.out.len() - 8).map_err(std::io::Error::other)?;
+        self.out[4..8].copy_from_slice(&len.to_be_bytes());
+        writer.write_all(&self.out)?;
+        Ok(self.out.len())
+    }
+}
+
 fn begin<'a, 'b>(
     out: &'a mut Vec<u8>,
-    serializer: &'b mut V2DeflateSerializer,
+    serializer: &'b mut Deflate,
     start: SystemTime,
 ) -> Option<
     hdrhistogram::serialization::interval_log::IntervalLogWriter<
         'a,
         'b,
         Vec<u8>,
-        V2DeflateSerializer,
+        Deflate,
     >,
 > {
     IntervalLogWriterBuilder::new()
@@ -141,6 +202,25 @@ fn begin<'a, 'b>(
 mod tests {
     use super::*;
     use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+
+    #[test]
+    fn histograms_are_written_as_hdrhistogram_writes_them() {
+        let mut h = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).unwrap();
+        let mut ours = Deflate::new();
+        let mut theirs = hdrhistogram::serialization::V2DeflateSerializer::new();
+        for round in 0..3u64 {
+            for k in 0..500 {
+                h.record(1 + k * k * 997 + round * 13).unwrap();
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            ours.serialize(&h, &mut a).unwrap();
+            theirs.serialize(&h, &mut b).unwrap();
+            assert_eq!(a, b, "round {round}: the same bytes as hdrhistogram's serializer");
+            let back: Histogram<u64> =
+                hdrhistogram::serialization::Deserializer::new().deserialize(&mut a.as_slice()).unwrap();
+            assert_eq!(back, h);
+        }
+    }
 
     #[test]
     fn every_file_reads_as_an_interval_log() {

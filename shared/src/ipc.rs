@@ -227,6 +227,9 @@ fn event_service(
         .max_listeners(8)
         .max_notifiers(4)
         .notifier_created_event(EventId::new(EVENT_PUBLISHER_CREATED))
+        // Ids 0 (a sample) and EVENT_PUBLISHER_CREATED only: a listener's
+        // drain then clears 2 counters, not iceoryx2's default 256.
+        .event_id_max_value(EVENT_PUBLISHER_CREATED)
         .open_or_create()
         .map_err(|e| err("open event service", name, e))
 }
