@@ -14,13 +14,17 @@
 //!   out, with the [`EstimatorCounters`](shared::EstimatorCounters).
 //! - [`Checkpoint`] / [`CheckpointWriter`]: θ̂ and P on disk, written
 //!   atomically, so a restart resumes.
-//! - [`run`]: the `estimator` process (iceoryx2 WaitSet with a deadline per
-//!   period); [`replay_files`]: the same estimator over a CSV recording.
+//! - [`run`]: the `estimator` process (a wait on the frame event with a
+//!   deadline per period) around a [`Session`], whose steps (frame,
+//!   deadline, tick, reset, shutdown) tests drive in-process;
+//!   [`replay_files`]: the same estimator over a CSV recording.
 //! - [`Config`]: the `[estimator]` and `[motor]` tables of the config file.
 //!
 //! Log levels (tracing, to stderr): error = fatal or data lost, warn =
-//! degraded but running, info = lifecycle, debug = periodic stats, trace =
-//! per frame.
+//! degraded but running, info = lifecycle, debug = periodic stats. A
+//! healthy frame logs nothing; what can repeat on every frame of a fault
+//! (lost frames, failed publishes, receive errors) is logged at most once
+//! per 10 s, with a count.
 #![warn(missing_docs)]
 
 mod change;
@@ -30,6 +34,7 @@ mod model;
 mod replay;
 mod rls;
 mod run;
+mod session;
 mod thermal;
 
 pub use change::{ChangeDetector, DetectorSettings, Innovations, Verdict};
@@ -45,4 +50,7 @@ pub use rls::{
     UpdateReport,
 };
 pub use run::{RunError, RunOptions, RunSummary, resume_or_fresh, run};
+pub use session::{
+    BATCH, Batch, FrameSource, Outputs, STATS_NS, Session, SessionSettings, THROTTLE_NS,
+};
 pub use thermal::{COPPER_ALPHA_PER_K, REFERENCE_C, ThermalModel, ThermalSettings, heating_factor};

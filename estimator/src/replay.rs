@@ -3,10 +3,13 @@
 //!
 //! Input header: `seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm`. Columns are
 //! found by name, so extra or reordered columns are fine; `seq`, `ib_a`,
-//! `pwm` and `rpm` are required. Output header: [`OUTPUT_HEADER`].
+//! `pwm` and `rpm` are required. Output header: [`OUTPUT_HEADER`]. Both
+//! sides go through the `csv` crate (quoted fields, CRLF and blank lines
+//! are read as CSV reads them); the numbers are parsed and formatted here
+//! (ryu / itoa), so the output is the same text for the same input.
 
 use std::fs::File;
-use std::io::{self, BufRead, BufReader, BufWriter, Write};
+use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 
 use shared::EstimatorCounters;
@@ -114,6 +117,9 @@ pub struct ReplaySummary {
 
 const REQUIRED: [&str; 4] = ["seq", "ib_a", "pwm", "rpm"];
 
+/// Read and write buffers (each side).
+const BUFFER: usize = 1 << 20;
+
 /// Replays `input` (acquisition's CSV, header [`INPUT_HEADER`]; columns
 /// found by name, `seq`, `ib_a`, `pwm`, `rpm` required) into `output`
 /// (created or truncated; header [`OUTPUT_HEADER`], one row per input row).
@@ -126,82 +132,94 @@ pub fn replay_files(
         File::open(input).map_err(|source| ReplayError::Open { path: input.to_owned(), source })?;
     let writer = File::create(output)
         .map_err(|source| ReplayError::Write { path: output.to_owned(), source })?;
-    replay(
-        BufReader::with_capacity(1 << 20, reader),
-        input,
-        BufWriter::with_capacity(1 << 20, writer),
-        output,
-        estimator,
-    )
+    replay(reader, input, writer, output, estimator)
+}
+
+/// The input side: records of the frames CSV, with their line numbers.
+struct Rows<'p, R: Read> {
+    csv: csv::Reader<R>,
+    path: &'p Path,
+    /// Line of the last record read (1 = the first line).
+    line: u64,
+}
+
+impl<R: Read> Rows<'_, R> {
+    /// Reads the next record that is not a blank line into `record`;
+    /// false at the end.
+    fn next(&mut self, record: &mut csv::ByteRecord) -> Result<bool, ReplayError> {
+        loop {
+            match self.csv.read_byte_record(record) {
+                Ok(false) => return Ok(false),
+                Ok(true) => {
+                    self.line = record.position().map_or(self.line + 1, csv::Position::line);
+                    // a line of blanks only (the csv crate skips empty lines itself)
+                    if record.len() == 1 && record[0].trim_ascii().is_empty() {
+                        continue;
+                    }
+                    return Ok(true);
+                }
+                Err(e) => {
+                    let line = e.position().map_or(self.line + 1, csv::Position::line);
+                    let source = match e.into_kind() {
+                        csv::ErrorKind::Io(e) => e,
+                        other => io::Error::new(io::ErrorKind::InvalidData, format!("{other:?}")),
+                    };
+                    return Err(ReplayError::Read { path: self.path.to_owned(), line, source });
+                }
+            }
+        }
+    }
 }
 
 /// Replays CSV from `input` into `output`; the paths only name them in errors.
-pub fn replay<R: BufRead, W: Write>(
-    mut input: R,
+pub fn replay<R: Read, W: Write>(
+    input: R,
     input_path: &Path,
-    mut output: W,
+    output: W,
     output_path: &Path,
     estimator: &mut MotorEstimator,
 ) -> Result<ReplaySummary, ReplayError> {
-    let write_err = |source| ReplayError::Write { path: output_path.to_owned(), source };
-    let mut line = Vec::with_capacity(256);
-    let mut line_no: u64 = 0;
-    let mut read_line = |line: &mut Vec<u8>, line_no: &mut u64| -> Result<bool, ReplayError> {
-        line.clear();
-        *line_no += 1;
-        let n = input.read_until(b'\n', line).map_err(|source| ReplayError::Read {
-            path: input_path.to_owned(),
-            line: *line_no,
-            source,
-        })?;
-        while matches!(line.last(), Some(b'\n' | b'\r')) {
-            line.pop();
-        }
-        Ok(n > 0)
+    let write_err =
+        |e: csv::Error| ReplayError::Write { path: output_path.to_owned(), source: e.into() };
+    let mut rows = Rows {
+        // The header is read as a record (for its line number); rows may
+        // be longer or shorter than it (a short one is an error below,
+        // naming the column it lacks).
+        csv: csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .buffer_capacity(BUFFER)
+            .from_reader(input),
+        path: input_path,
+        line: 0,
     };
-
-    if !read_line(&mut line, &mut line_no)? {
+    let mut record = csv::ByteRecord::with_capacity(256, 8);
+    if !rows.next(&mut record)? {
         return Err(ReplayError::Empty { path: input_path.to_owned() });
     }
-    let header: Vec<&[u8]> = line.split(|&b| b == b',').map(|f| f.trim_ascii()).collect();
     let mut index = [0usize; 4];
     for (slot, name) in index.iter_mut().zip(REQUIRED) {
-        *slot = header
+        *slot = record
             .iter()
-            .position(|h| *h == name.as_bytes())
+            .position(|h| h.trim_ascii() == name.as_bytes())
             .ok_or(ReplayError::MissingColumn { path: input_path.to_owned(), column: name })?;
     }
-    let width = header.len();
+    let width = record.len();
     let last_needed = *index.iter().max().unwrap_or(&0);
-    // column index → which of REQUIRED (or none)
-    let mut role = vec![usize::MAX; width];
-    for (k, &i) in index.iter().enumerate() {
-        role[i] = k;
-    }
 
-    output.write_all(OUTPUT_HEADER.as_bytes()).map_err(write_err)?;
-    output.write_all(b"\n").map_err(write_err)?;
-    let mut text: Vec<u8> = Vec::with_capacity(160);
+    // numbers (ryu, itoa) never need quotes
+    let mut out = csv::WriterBuilder::new()
+        .quote_style(csv::QuoteStyle::Never)
+        .buffer_capacity(BUFFER)
+        .from_writer(output);
+    out.write_record(OUTPUT_HEADER.split(',')).map_err(write_err)?;
+    let mut row = csv::ByteRecord::with_capacity(320, 19);
     let mut floats = ryu::Buffer::new();
     let mut ints = itoa::Buffer::new();
-    let mut rows = 0u64;
-    loop {
-        if !read_line(&mut line, &mut line_no)? {
-            break;
-        }
-        if line.iter().all(u8::is_ascii_whitespace) {
-            continue;
-        }
-        let mut fields: [&[u8]; 4] = [&[]; 4];
-        let mut count = 0usize;
-        for (i, f) in line.split(|&b| b == b',').enumerate() {
-            if let Some(&k) = role.get(i)
-                && k != usize::MAX
-            {
-                fields[k] = f;
-            }
-            count = i + 1;
-        }
+    let mut rows_done = 0u64;
+    while rows.next(&mut record)? {
+        let line = rows.line;
+        let count = record.len();
         if count <= last_needed {
             let (k, &col) = index
                 .iter()
@@ -211,28 +229,28 @@ pub fn replay<R: BufRead, W: Write>(
                 .unwrap_or((0, &0));
             return Err(ReplayError::MissingField {
                 path: input_path.to_owned(),
-                line: line_no,
+                line,
                 column: col + 1,
                 name: REQUIRED[k],
                 found: count,
                 expected: width,
             });
         }
+        let field = |k: usize| &record[index[k]];
         let bad = |k: usize, what: &'static str| ReplayError::BadNumber {
             path: input_path.to_owned(),
-            line: line_no,
+            line,
             column: index[k] + 1,
             name: REQUIRED[k],
-            text: String::from_utf8_lossy(fields[k]).into_owned(),
+            text: String::from_utf8_lossy(field(k)).into_owned(),
             what,
         };
-        let seq = std::str::from_utf8(fields[0].trim_ascii())
-            .ok()
+        let text = |k: usize| std::str::from_utf8(field(k).trim_ascii()).ok();
+        let seq = text(0)
             .and_then(|s| s.parse::<u64>().ok())
             .ok_or_else(|| bad(0, "a sequence number"))?;
         let value = |k: usize| -> Result<f64, ReplayError> {
-            std::str::from_utf8(fields[k].trim_ascii())
-                .ok()
+            text(k)
                 .and_then(|s| s.parse::<f64>().ok())
                 .filter(|v| v.is_finite())
                 .ok_or_else(|| bad(k, "a finite number"))
@@ -241,15 +259,14 @@ pub fn replay<R: BufRead, W: Write>(
         let e = estimator.step(obs);
 
         // ryu / itoa: shortest round-trip text, several times faster than `{}`
-        text.clear();
-        text.extend_from_slice(ints.format(e.seq).as_bytes());
+        row.clear();
+        row.push_field(ints.format(e.seq).as_bytes());
         for v in
             [e.r_ohm, e.ke_v_per_rpm, e.p_diag[0], e.p_diag[1], e.prediction_error_v, e.excitation]
         {
-            text.push(b',');
-            text.extend_from_slice(floats.format(v).as_bytes());
+            row.push_field(floats.format(v).as_bytes());
         }
-        text.extend_from_slice(if e.updated != 0 { b",1" } else { b",0" });
+        row.push_field(if e.updated != 0 { b"1" } else { b"0" });
         for v in [
             e.r20_ohm,
             e.r20_norm_ohm,
@@ -261,22 +278,20 @@ pub fn replay<R: BufRead, W: Write>(
             e.ke_var,
             e.i_mean_var,
         ] {
-            text.push(b',');
-            text.extend_from_slice(floats.format(v).as_bytes());
+            row.push_field(floats.format(v).as_bytes());
         }
-        text.push(b',');
-        if e.since_change != u64::MAX {
-            text.extend_from_slice(ints.format(e.since_change).as_bytes());
+        // none before the first change
+        match e.since_change {
+            u64::MAX => row.push_field(b""),
+            n => row.push_field(ints.format(n).as_bytes()),
         }
-        text.push(b',');
         let changes = e.counters.changes_detected + e.counters.load_changes_detected;
-        text.extend_from_slice(ints.format(changes).as_bytes());
-        text.push(b'\n');
-        output.write_all(&text).map_err(write_err)?;
-        rows += 1;
+        row.push_field(ints.format(changes).as_bytes());
+        out.write_byte_record(&row).map_err(write_err)?;
+        rows_done += 1;
     }
-    output.flush().map_err(write_err)?;
-    Ok(ReplaySummary { rows, counters: *estimator.counters() })
+    out.flush().map_err(|source| ReplayError::Write { path: output_path.to_owned(), source })?;
+    Ok(ReplaySummary { rows: rows_done, counters: *estimator.counters() })
 }
 
 #[cfg(test)]
@@ -355,6 +370,71 @@ mod tests {
         let input = format!("{INPUT_HEADER}\n0,0,0,0,0.5\n");
         let e = run(&input).unwrap_err().to_string();
         assert!(e.starts_with("in.csv: line 2: column 6 (pwm) is missing"), "{e}");
+    }
+
+    #[test]
+    fn line_numbers_count_blank_lines_and_crlf() {
+        let input =
+            format!("{INPUT_HEADER}\r\n0,0,0,0,0.5,0.5,200\r\n\r\n   \n1,0,0,0,0.5,x,200\n");
+        let e = run(&input).unwrap_err().to_string();
+        assert!(
+            e.starts_with("in.csv: line 5: column 6 (pwm): \"x\" is not a finite number"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn quoted_fields_are_read_as_csv() {
+        let input = format!("{INPUT_HEADER}\n\"0\",0,0,0,\"0.5\",0.5,200\n");
+        let (s, _) = run(&input).unwrap();
+        assert_eq!(s.rows, 1);
+    }
+
+    #[test]
+    fn output_is_the_same_text_as_before_the_csv_crate() {
+        // written by the hand-made writer this replaced (ryu and itoa
+        // text, `\n` ends, no quotes, an empty since_change before a change)
+        let input = format!(
+            "{INPUT_HEADER}\n0,0,0.1,-0.1,0.25,0.5,225\n1,20000000,0.1,-0.1,0.6,0.6,280\n\
+             2,40000000,0.1,-0.1,0,0.01,0\n5,100000000,0.1,-0.1,1.2,0.8,412\n"
+        );
+        let expect = [
+            "0,0.0,0.0,100.0,0.01,12.0,0.0,0,NaN,NaN,0.49505930810511095,NaN,NaN,NaN,NaN,NaN,NaN,,0",
+            "1,1.627118827923031,0.045559327181844876,88.7094346384428,0.001141356072470743,14.399999999999999,0.0447609404731073,1,NaN,NaN,0.7465288004436591,NaN,NaN,NaN,NaN,NaN,NaN,,0",
+            "2,1.627118827923031,0.045559327181844876,88.7094346384428,0.001141356072470743,0.0,0.0447609404731073,0,NaN,NaN,0.7465288004436591,NaN,NaN,NaN,NaN,NaN,NaN,,0",
+            "5,-0.047012421969070406,0.04827746934242583,86.46982087041424,0.0011355429395708983,-2.011121040804632,0.023447845987556115,1,NaN,NaN,0.9973561026427455,NaN,NaN,NaN,NaN,NaN,NaN,,0",
+        ];
+        let (_, out) = run(&input).unwrap();
+        let mut want = format!("{OUTPUT_HEADER}\n");
+        for row in expect {
+            want.push_str(row);
+            want.push('\n');
+        }
+        assert_eq!(out, want);
+    }
+
+    #[test]
+    fn a_read_error_names_the_file_and_line() {
+        struct Broken(Option<Vec<u8>>);
+        impl Read for Broken {
+            fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+                match self.0.take() {
+                    Some(head) => {
+                        buf[..head.len()].copy_from_slice(&head);
+                        Ok(head.len())
+                    }
+                    None => Err(io::Error::other("device gone")),
+                }
+            }
+        }
+        let head = format!("{INPUT_HEADER}\n0,0,0,0,0.5,0.5,200\n").into_bytes();
+        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
+        let mut est = MotorEstimator::new(RlsSettings::default(), model).unwrap();
+        let e =
+            replay(Broken(Some(head)), Path::new("in.csv"), io::sink(), Path::new("o"), &mut est)
+                .unwrap_err()
+                .to_string();
+        assert_eq!(e, "in.csv: line 3: cannot read it (device gone)");
     }
 
     #[test]

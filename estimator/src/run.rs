@@ -1,14 +1,23 @@
 //! The estimator process: `fdi/<instance>/frames` in, one estimate per frame
-//! out on `fdi/<instance>/estimates`, woken by the frame event with an
-//! iceoryx2 [`WaitSet`] deadline of period + tolerance, so a frame that has
-//! not come by then is a counted miss. No polling: the loop sleeps in the
-//! WaitSet until a frame, a deadline or a signal.
+//! out on `fdi/<instance>/estimates`, woken by the frame event with a
+//! deadline of period + tolerance, so a frame that has not come by then is
+//! a counted miss. No polling: the loop sleeps in one `ppoll(2)` on the
+//! frame listener's socket until a frame, a deadline or a signal.
+//!
+//! [`run`] is only the wiring: the steps (frame, deadline, tick, reset,
+//! shutdown) are [`Session`]'s, with iceoryx2 and the checkpoint thread
+//! behind its [`Outputs`] and [`FrameSource`].
+//!
+//! A frame costs three system calls: the `ppoll` that wakes on it, the
+//! `recvfrom` that consumes its notification, and the `sendto` that
+//! notifies the classifier of the estimate. The frame and the estimate
+//! themselves go through shared memory.
 //!
 //! SIGINT / SIGTERM end it (within one deadline, since the handler is
 //! installed without `SA_RESTART` and interrupts the wait) after a final
 //! checkpoint; SIGUSR1 resets P to P0.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -20,6 +29,7 @@ use shared::{
 use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, Identity};
 use crate::config::Config;
 use crate::model::{MotorEstimator, SettingsError};
+use crate::session::{FrameSource, Outputs, Session, SessionSettings};
 
 /// Everything [`run`] needs; [`RunOptions::from_config`] fills it from a
 /// config file, and command-line flags override fields after that.
@@ -71,11 +81,11 @@ pub enum RunError {
     /// iceoryx2 could not be set up or failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),
-    /// The WaitSet could not be made or waited on.
+    /// The frame listener could not be waited on.
     #[error(
-        "iceoryx2 WaitSet: {what} failed ({detail}); check /dev/shm and the process's file limits"
+        "waiting for frames: {what} failed ({detail}); check /dev/shm and the process's file limits"
     )]
-    WaitSet {
+    Wait {
         /// What was being done.
         what: &'static str,
         /// iceoryx2's error.
@@ -133,7 +143,7 @@ fn apply_realtime(rt: &Realtime) {
 /// scaling or λ, starts fresh with one warning (it is overwritten later).
 pub fn resume_or_fresh(
     config: &Config,
-    path: Option<&std::path::Path>,
+    path: Option<&Path>,
     identity: &Identity,
 ) -> Result<(MotorEstimator, bool), SettingsError> {
     let mut estimator = MotorEstimator::new(config.rls(), config.model())?;
@@ -179,37 +189,138 @@ pub fn resume_or_fresh(
     }
 }
 
-/// Logs `what` at most once per interval, with how often it happened.
-#[derive(Debug)]
-struct Throttle {
-    last_ns: u64,
-    suppressed: u64,
+fn wait_err(what: &'static str, e: impl core::fmt::Display) -> RunError {
+    RunError::Wait { what, detail: e.to_string() }
 }
 
-const THROTTLE_NS: u64 = 10_000_000_000;
-const STATS_NS: u64 = 10_000_000_000;
-/// Most frames taken per wake before shutdown and checkpoints are looked at.
-const BATCH: usize = shared::ipc::SUBSCRIBER_BUFFER;
+/// The estimator's side of iceoryx2 for a [`Session`]: estimates to the
+/// outlet, checkpoints to the writer thread.
+struct Live<'a> {
+    outlet: &'a Outlet<Estimate>,
+    writer: Option<CheckpointWriter<2>>,
+    path: Option<&'a Path>,
+}
 
-impl Throttle {
-    fn new() -> Self {
-        Self { last_ns: 0, suppressed: 0 }
+impl Outputs for Live<'_> {
+    type Error = IpcError;
+
+    fn publish(&mut self, estimate: &mut Estimate) -> Result<(), IpcError> {
+        estimate.stamps.estimate_published_ns = shared::monotonic_ns();
+        self.outlet.send(*estimate).map(drop)
     }
 
-    /// `Some(count since the last report)` when it is time to report.
-    fn hit(&mut self, now_ns: u64, count: u64) -> Option<u64> {
-        self.suppressed += count;
-        if self.last_ns == 0 || now_ns.saturating_sub(self.last_ns) >= THROTTLE_NS {
-            self.last_ns = now_ns;
-            Some(std::mem::take(&mut self.suppressed))
-        } else {
-            None
+    fn submit_checkpoint(&mut self, checkpoint: Checkpoint<2>) {
+        if let Some(writer) = &self.writer {
+            writer.submit(checkpoint);
         }
     }
+
+    fn final_checkpoint(&mut self, checkpoint: Checkpoint<2>) -> Result<(), CheckpointError> {
+        if let Some(writer) = self.writer.take() {
+            writer.finish(Some(checkpoint))?;
+            if let Some(path) = self.path {
+                tracing::info!(path = %path.display(), "checkpoint written");
+            }
+        }
+        Ok(())
+    }
 }
 
-fn waitset_err(what: &'static str, e: impl core::fmt::Debug) -> RunError {
-    RunError::WaitSet { what, detail: format!("{e:?}") }
+/// Frames from the inlet, copied out of shared memory (the sample is
+/// returned at once).
+struct Frames<'a>(&'a Inlet<Frame>);
+
+impl FrameSource for Frames<'_> {
+    type Error = IpcError;
+
+    fn receive(&mut self) -> Result<Option<Frame>, IpcError> {
+        Ok(self.0.receive()?.map(|sample| *sample.payload()))
+    }
+}
+
+/// Why the frame wait returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Woke {
+    /// The frame listener has a notification.
+    Event,
+    /// The deadline passed without one.
+    Deadline,
+    /// A signal interrupted the wait.
+    Interrupted,
+}
+
+/// Blocks on the frame listener's socket with a deadline of period +
+/// tolerance that restarts at every notification: one `ppoll(2)` per wake.
+///
+/// It is what an iceoryx2 WaitSet with the listener attached as a deadline
+/// does, without the WaitSet's costs on every wake: its `fcntl(F_GETFD)`
+/// on each ready descriptor, two heap allocations and its deadline queue.
+/// The notification is left for [`Inlet::drain_events`] to consume, as with
+/// the WaitSet (the socket stays readable until then).
+struct FrameWait<'a> {
+    _listener: &'a iceoryx2::port::listener::Listener<ipc::Service>,
+    fd: libc::c_int,
+    deadline_ns: u64,
+    next_deadline_ns: u64,
+}
+
+impl<'a> FrameWait<'a> {
+    fn new(
+        listener: &'a iceoryx2::port::listener::Listener<ipc::Service>,
+        deadline: Duration,
+    ) -> Self {
+        // SAFETY: the descriptor belongs to `listener`, which this borrows
+        // for as long as the descriptor is used.
+        let fd = unsafe { listener.file_descriptor().native_handle() };
+        let deadline_ns = u64::try_from(deadline.as_nanos()).unwrap_or(u64::MAX);
+        Self {
+            _listener: listener,
+            fd,
+            deadline_ns,
+            next_deadline_ns: shared::monotonic_ns().saturating_add(deadline_ns),
+        }
+    }
+
+    /// The deadline starts again from `now_ns`.
+    fn restart(&mut self, now_ns: u64) {
+        self.next_deadline_ns = now_ns.saturating_add(self.deadline_ns);
+    }
+
+    /// Waits; returns why, and the time of the wake (ns).
+    fn wait(&mut self) -> Result<(Woke, u64), RunError> {
+        let left = self.next_deadline_ns.saturating_sub(shared::monotonic_ns());
+        let timeout = libc::timespec {
+            tv_sec: (left / 1_000_000_000) as libc::time_t,
+            tv_nsec: (left % 1_000_000_000) as libc::c_long,
+        };
+        let mut pfd = libc::pollfd { fd: self.fd, events: libc::POLLIN, revents: 0 };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+        let rc = unsafe { libc::ppoll(&mut pfd, 1, &timeout, std::ptr::null()) };
+        let now = shared::monotonic_ns();
+        if rc > 0 {
+            // anything but "readable" (an error, a hang-up, a closed
+            // descriptor) would wake it at once, forever: give up instead
+            if pfd.revents != libc::POLLIN {
+                return Err(wait_err("ppoll", format_args!("revents {:#x}", pfd.revents)));
+            }
+            self.restart(now);
+            Ok((Woke::Event, now))
+        } else if rc == 0 {
+            // one miss per wake, the next a deadline later
+            self.next_deadline_ns = self.next_deadline_ns.saturating_add(self.deadline_ns);
+            if self.next_deadline_ns <= now {
+                self.restart(now);
+            }
+            Ok((Woke::Deadline, now))
+        } else {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                Ok((Woke::Interrupted, now))
+            } else {
+                Err(wait_err("ppoll", e))
+            }
+        }
+    }
 }
 
 /// Runs the estimator process until SIGINT / SIGTERM or
@@ -219,14 +330,14 @@ fn waitset_err(what: &'static str, e: impl core::fmt::Debug) -> RunError {
 /// Subscribes `fdi/<instance>/frames` and publishes one
 /// [`Estimate`] per frame on `fdi/<instance>/estimates`, with the frame's
 /// stamps and `estimate_published_ns` taken right before the send. It
-/// sleeps in an iceoryx2 [`WaitSet`] with a deadline of period + tolerance
-/// on the frame listener: a wake without a frame is a counted deadline miss
-/// (counted once the first frame has come). No polling, and nothing of its
-/// own allocated per frame. SIGINT / SIGTERM interrupt the wait (the
-/// handler has no `SA_RESTART`), so it stops within one deadline; SIGUSR1
-/// resets P to P0. Checkpoints (if a path is set) are written on their own
-/// thread every [`RunOptions::checkpoint_interval`] while the state
-/// changes, and once more on exit.
+/// sleeps on the frame listener with a deadline of period + tolerance: a
+/// wake without a frame is a counted deadline miss (counted once the first
+/// frame has come). No polling, and nothing allocated per frame. SIGINT /
+/// SIGTERM interrupt the wait (the handler has no `SA_RESTART`), so it
+/// stops within one deadline; SIGUSR1 resets P to P0. Checkpoints (if a
+/// path is set) are written on their own thread every
+/// [`RunOptions::checkpoint_interval`] while the state changes, and once
+/// more on exit. The steps themselves are [`Session`]'s.
 pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     opts.config.validate()?;
     let timing = opts.config.timing()?;
@@ -240,14 +351,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     if let Some(path) = &opts.checkpoint {
         let dir = match path.parent() {
             Some(d) if !d.as_os_str().is_empty() => d,
-            _ => std::path::Path::new("."),
+            _ => Path::new("."),
         };
         if !dir.is_dir() {
             return Err(RunError::CheckpointDir(dir.to_owned()));
         }
     }
     let identity = opts.identity();
-    let (mut estimator, resumed) =
+    let (estimator, resumed) =
         resume_or_fresh(&opts.config, opts.checkpoint.as_deref(), &identity)?;
     let writer = match &opts.checkpoint {
         Some(path) => {
@@ -261,14 +372,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let node = shared::ipc::node("estimator")?;
     let inlet = Inlet::<Frame>::open(&node, &opts.instance, Topic::Frames)?;
     let outlet = Outlet::<Estimate>::open(&node, &opts.instance, Topic::Estimates, opts.delivery)?;
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| waitset_err("create", e))?;
     let deadline = timing.period + timing.deadline_tolerance;
-    let guard = waitset
-        .attach_deadline(inlet.listener(), deadline)
-        .map_err(|e| waitset_err("attach the frame listener", e))?;
+    let mut wait = FrameWait::new(inlet.listener(), deadline);
 
     // Last, from this thread: the checkpoint thread is already running and
     // keeps normal priority; the ports and segments are mapped.
@@ -286,170 +391,47 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         "estimator running"
     );
 
-    let interval_ns = u64::try_from(opts.checkpoint_interval.as_nanos()).unwrap_or(u64::MAX);
-    let mut next_checkpoint_ns = shared::monotonic_ns().saturating_add(interval_ns);
-    let mut next_stats_ns = shared::monotonic_ns().saturating_add(STATS_NS);
-    let mut checkpointed_generation = estimator.generation();
-    let mut publish_failures = 0u64;
-    let mut publish_throttle = Throttle::new();
-    let mut loss_throttle = Throttle::new();
-    let mut receive_throttle = Throttle::new();
-    let mut streaming = false; // a frame has come and no deadline has passed since
-    let mut seen_frame = false;
-    let mut misses_in_gap = 0u64;
-
-    let mut backlog = false; // the last batch stopped at BATCH with samples left
+    let settings = SessionSettings {
+        deadline,
+        checkpoint_interval: opts.checkpoint.as_ref().map(|_| opts.checkpoint_interval),
+    };
+    let mut session = Session::new(estimator, resumed, settings, shared::monotonic_ns());
+    let mut out = Live { outlet: &outlet, writer, path: opts.checkpoint.as_deref() };
+    let mut frames = Frames(&inlet);
+    let mut backlog = false; // the last batch stopped at BATCH
     while !shared::shutdown::requested() {
-        let mut event = backlog;
-        let mut missed = false;
-        if !backlog {
-            let result = waitset.wait_and_process_once(|id| {
-                if id.has_event_from(&guard) {
-                    event = true;
-                } else if id.has_missed_deadline(&guard) {
-                    missed = true;
-                }
-                CallbackProgression::Continue
-            });
-            if let Err(e) = result {
-                return Err(waitset_err("wait", e));
-            }
+        let (woke, now) = if backlog {
+            // frames are flowing: no deadline passes while they are taken
+            let now = shared::monotonic_ns();
+            wait.restart(now);
+            (Woke::Event, now)
+        } else {
+            wait.wait()?
+        };
+        watchdog.tick(now);
+        if RESET_REQUESTED.load(Ordering::Relaxed) && RESET_REQUESTED.swap(false, Ordering::SeqCst)
+        {
+            session.on_reset();
         }
-        backlog = false;
-        watchdog.tick(shared::monotonic_ns());
-        if RESET_REQUESTED.swap(false, Ordering::SeqCst) {
-            estimator.reset_covariance();
-            tracing::info!("SIGUSR1: P reset to P0");
+        if woke == Woke::Deadline {
+            session.on_deadline();
         }
-
-        if missed && seen_frame {
-            // Before the first frame there is no period to miss.
-            estimator.count_deadline_miss();
-            misses_in_gap += 1;
-            if streaming {
-                streaming = false;
-                tracing::warn!(
-                    deadline_ms = deadline.as_secs_f64() * 1e3,
-                    "no frame by the deadline; counting deadline misses until frames come again"
-                );
-            }
-        }
-
         // Look for samples on a deadline wake too: a sample published between
         // the creation of our subscriber and of our listener has no event.
-        if event || missed {
+        backlog = false;
+        if woke != Woke::Interrupted {
             // Consume the notifications first, then every sample: a sample
             // that lands in between leaves its notification for the next wake.
-            if event && let Err(e) = inlet.drain_events() {
-                tracing::error!("{e}");
+            if woke == Woke::Event
+                && let Err(e) = inlet.drain_events()
+            {
+                session.on_receive_error(now, &e);
             }
-            for taken in 1..=BATCH {
-                let mut frame = match inlet.receive() {
-                    Ok(Some(sample)) => *sample.payload(),
-                    Ok(None) => break,
-                    Err(e) => {
-                        if let Some(n) = receive_throttle.hit(shared::monotonic_ns(), 1) {
-                            tracing::error!(times = n, "{e}");
-                        }
-                        break;
-                    }
-                };
-                frame.stamps.frame_received_ns = shared::monotonic_ns();
-                let lost_before = estimator.counters().lost_frames;
-                let mut estimate = estimator.on_frame(&frame);
-                tracing::trace!(
-                    seq = estimate.seq,
-                    r_ohm = estimate.r_ohm,
-                    ke_v_per_rpm = estimate.ke_v_per_rpm,
-                    updated = estimate.updated,
-                    "estimate"
-                );
-                estimate.stamps.estimate_published_ns = shared::monotonic_ns();
-                if let Err(e) = outlet.send(estimate) {
-                    publish_failures += 1;
-                    if let Some(n) = publish_throttle.hit(estimate.stamps.estimate_published_ns, 1)
-                    {
-                        tracing::error!(times = n, "estimate not published: {e}");
-                    }
-                }
-                let lost = estimate.counters.lost_frames - lost_before;
-                if lost > 0
-                    && let Some(n) = loss_throttle.hit(estimate.stamps.estimate_published_ns, lost)
-                {
-                    tracing::error!(
-                        lost = n,
-                        total = estimate.counters.lost_frames,
-                        seq = estimate.seq,
-                        "frames lost upstream (sequence gap)"
-                    );
-                }
-                if !seen_frame {
-                    seen_frame = true;
-                    tracing::info!(seq = frame.seq, "first frame");
-                } else if !streaming {
-                    tracing::info!(seq = frame.seq, missed = misses_in_gap, "frames again");
-                }
-                streaming = true;
-                misses_in_gap = 0;
-                // Fast mode can keep the buffer full: go round the loop so that
-                // shutdown and checkpoints are seen, without waiting.
-                backlog = taken == BATCH;
-            }
+            backlog = session.take_frames(&mut frames, &mut out, shared::monotonic_ns).full;
         }
-        let now = shared::monotonic_ns();
-        if let Some(writer) = &writer
-            && now >= next_checkpoint_ns
-            && estimator.generation() != checkpointed_generation
-        {
-            writer.submit(estimator.checkpoint());
-            checkpointed_generation = estimator.generation();
-            next_checkpoint_ns = now.saturating_add(interval_ns);
-        }
-        if now >= next_stats_ns {
-            next_stats_ns = now.saturating_add(STATS_NS);
-            let c = estimator.counters();
-            let theta = estimator.rls().theta();
-            tracing::debug!(
-                frames = c.frames,
-                updates = c.updates,
-                skipped_low_pwm = c.skipped_low_pwm,
-                skipped_low_excitation = c.skipped_low_excitation,
-                lost_frames = c.lost_frames,
-                deadline_misses = c.deadline_misses,
-                covariance_resets = c.covariance_resets,
-                trace_clamps = c.trace_clamps,
-                publish_failures,
-                r_ohm = theta[0],
-                ke_v_per_rpm = theta[1],
-                excitation = estimator.rls().excitation(),
-                "stats"
-            );
-        }
+        session.on_tick(shared::monotonic_ns(), &mut out);
     }
 
-    drop(guard);
     shared::supervisor::stopping();
-    let counters = *estimator.counters();
-    let signal = shared::shutdown::signal();
-    tracing::info!(
-        signal,
-        frames = counters.frames,
-        updates = counters.updates,
-        skipped_low_pwm = counters.skipped_low_pwm,
-        skipped_low_excitation = counters.skipped_low_excitation,
-        lost_frames = counters.lost_frames,
-        deadline_misses = counters.deadline_misses,
-        covariance_resets = counters.covariance_resets,
-        trace_clamps = counters.trace_clamps,
-        publish_failures,
-        rejected_non_finite = estimator.rejected_non_finite(),
-        "estimator stopping"
-    );
-    if let Some(writer) = writer {
-        writer.finish(Some(estimator.checkpoint())).map_err(RunError::FinalCheckpoint)?;
-        if let Some(path) = &opts.checkpoint {
-            tracing::info!(path = %path.display(), "checkpoint written");
-        }
-    }
-    Ok(RunSummary { counters, publish_failures, resumed })
+    session.shutdown(shared::shutdown::signal(), &mut out).map_err(RunError::FinalCheckpoint)
 }

@@ -1,5 +1,6 @@
 //! Integration tests of the estimator: the real binary over iceoryx2, the
-//! checkpoint under kill -9, the command line, and the no-allocation claim.
+//! checkpoint under kill -9, the command line, the no-allocation claim, and
+//! the live loop's steps ([`estimator::Session`]) driven in-process.
 //!
 //! Every test that waits on another process runs under a [`Watchdog`]: a
 //! hang becomes a failure (children killed, test binary aborted), and no
@@ -9,6 +10,7 @@ mod alloc_free;
 mod cli;
 mod kill9;
 mod process;
+mod session;
 
 use std::fs;
 use std::path::{Path, PathBuf};
