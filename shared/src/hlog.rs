@@ -10,8 +10,8 @@ use std::time::{Duration, SystemTime};
 use crate::storage::LogOpenError;
 use crate::{RotatingLog, StorageConfig};
 use hdrhistogram::Histogram;
-use hdrhistogram::serialization::{Serializer, V2Serializer};
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+use hdrhistogram::serialization::{Serializer, V2Serializer};
 
 /// Tags of the stages, in [`crate::latency::STAGES`] order.
 pub const TAGS: [&str; 8] = [
@@ -153,9 +153,7 @@ impl Serializer for Deflate {
         writer: &mut W,
     ) -> Result<usize, std::io::Error> {
         self.raw.clear();
-        self.v2
-            .serialize(h, &mut self.raw)
-            .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+        self.v2.serialize(h, &mut self.raw).map_err(|e| std::io::Error::other(format!("{e:?}")))?;
         self.out.clear();
         self.out.extend_from_slice(&V2_COMPRESSED_COOKIE.to_be_bytes());
         self.out.extend_from_slice(&[0; 4]);
@@ -182,14 +180,8 @@ fn begin<'a, 'b>(
     out: &'a mut Vec<u8>,
     serializer: &'b mut Deflate,
     start: SystemTime,
-) -> Option<
-    hdrhistogram::serialization::interval_log::IntervalLogWriter<
-        'a,
-        'b,
-        Vec<u8>,
-        Deflate,
-    >,
-> {
+) -> Option<hdrhistogram::serialization::interval_log::IntervalLogWriter<'a, 'b, Vec<u8>, Deflate>>
+{
     IntervalLogWriterBuilder::new()
         .add_comment(COMMENT)
         .with_start_time(start)
@@ -216,8 +208,9 @@ mod tests {
             ours.serialize(&h, &mut a).unwrap();
             theirs.serialize(&h, &mut b).unwrap();
             assert_eq!(a, b, "round {round}: the same bytes as hdrhistogram's serializer");
-            let back: Histogram<u64> =
-                hdrhistogram::serialization::Deserializer::new().deserialize(&mut a.as_slice()).unwrap();
+            let back: Histogram<u64> = hdrhistogram::serialization::Deserializer::new()
+                .deserialize(&mut a.as_slice())
+                .unwrap();
             assert_eq!(back, h);
         }
     }

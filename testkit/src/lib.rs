@@ -217,7 +217,12 @@ pub fn watchdog(name: &str, limit: Duration) -> Watchdog {
 
 /// Calls `f` every `step` until it gives a value; fails the test naming
 /// `what` if `limit` passes first (a bound on a hang, not a timing check).
-pub fn until<T>(what: &str, limit: Duration, step: Duration, mut f: impl FnMut() -> Option<T>) -> T {
+pub fn until<T>(
+    what: &str,
+    limit: Duration,
+    step: Duration,
+    mut f: impl FnMut() -> Option<T>,
+) -> T {
     let end = Instant::now() + limit;
     loop {
         if let Some(v) = f() {
