@@ -52,6 +52,7 @@ mod screen;
 mod service;
 mod train;
 mod warm;
+pub mod watch;
 
 pub use bayes::{ClassSpec, Classification, GaussianBayes};
 pub use chi2::{chi2_cdf, chi2_quantile};

@@ -105,6 +105,16 @@ enum Command {
         #[arg(long, value_enum, default_value = "equal")]
         priors: PriorsArg,
     },
+    /// Shows a running instance's dashboard from its diagnosis and link
+    /// topics, until q or Ctrl-C (what `fdi top` opens for a row).
+    Watch {
+        /// The instance to watch.
+        #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
+        instance: String,
+        /// Config file over the installed ones (for the instance's model).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Classifies a features CSV offline: posteriors per row.
     Classify {
         /// Model: `paper` or a model file.
@@ -200,6 +210,19 @@ fn real_main(cli: Cli) -> Result<()> {
                 );
             }
             println!("wrote {} ({} classes)", output.display(), model.n_classes());
+            Ok(())
+        }
+        Some(Command::Watch { instance, config }) => {
+            shared::ipc::validate_instance(&instance)?;
+            let file = shared::config::load_for(&instance, config.as_deref())?;
+            let table: ClassifierConfig = file.table("classifier")?;
+            let config_dir = file.files().last().and_then(|p| p.parent()).map(|p| p.to_owned());
+            let overrides = Overrides { screen: Some(ScreenMode::Tui), ..Overrides::default() };
+            // A viewer keeps no state: nothing is written in this directory.
+            let scratch = std::env::temp_dir();
+            let settings =
+                Settings::resolve(&instance, &table, config_dir.as_deref(), &overrides, &scratch)?;
+            classifier::watch::run(&settings)?;
             Ok(())
         }
         Some(Command::Classify { model, input, output, unknown_p, hold }) => {

@@ -547,7 +547,14 @@ fn a_full_disk_pauses_logging_but_never_the_diagnosis() {
         frames_good = l.frames_good;
     }
     assert!(stop(&mut run, libc::SIGINT).success());
-    let said = said.lock().unwrap().clone();
+    // The processes say it in their own logs, or (when those cannot be
+    // written either) on the launcher's stderr.
+    let mut said = said.lock().unwrap().clone();
+    for e in std::fs::read_dir(&state).unwrap().flatten() {
+        if e.file_name().to_string_lossy().contains(".log") {
+            said += &std::fs::read_to_string(e.path()).unwrap_or_default();
+        }
+    }
     assert!(said.contains("logging paused"), "{said}");
     assert!(said.contains("logging resumed"), "{said}");
     // The diagnosis kept up with the frames (the test's subscriber attached late by < 1 s of frames).

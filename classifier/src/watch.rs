@@ -1,0 +1,63 @@
+//! `classifier watch`: a motor's full dashboard, from another process.
+//!
+//! It subscribes to a running instance's `fdi/<instance>/diagnosis` and
+//! `fdi/<instance>/link` (only if they exist: it never creates an
+//! instance's service) and draws the same dashboard as the classifier's
+//! own, until `q` or Ctrl-C. `fdi top` opens it for the row picked. It
+//! only reads: the instance goes on exactly as before, with one more
+//! subscriber.
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use shared::{Diagnosis, Inlet, LinkHealth, Topic};
+
+use crate::config::Settings;
+use crate::error::RunError;
+use crate::screen::Monitor;
+use crate::screen::thread::{Output, ScreenThread};
+use crate::screen::tui::Tui;
+
+/// Draws the dashboard of `settings.instance` (its model, bound and hold,
+/// as its configuration gives them) until `q` or a signal.
+pub fn run(settings: &Settings) -> Result<(), RunError> {
+    let instance = settings.instance.as_str();
+    shared::shutdown::install().map_err(RunError::Signals)?;
+    let node = shared::ipc::node("classifier-watch")?;
+    let diagnosis = Inlet::<Diagnosis>::open_existing(&node, instance, Topic::Diagnosis)?;
+    let link = Inlet::<LinkHealth>::open_existing(&node, instance, Topic::Link).ok();
+    let monitor = Arc::new(Mutex::new(Monitor::new(
+        instance,
+        &settings.model,
+        settings.unknown_bound,
+        settings.hold,
+        settings.chart_span_s,
+    )));
+    let tui = Tui::enter().map_err(RunError::Terminal)?;
+    let screen = ScreenThread::spawn(Output::Tui(Box::new(tui)), monitor.clone(), None)
+        .map_err(RunError::Terminal)?;
+    let mut reported_for = 0u64;
+    let mut last_reported = shared::CLASS_NONE;
+    while !shared::shutdown::requested() {
+        // Woken by the classifier's notification; once a second regardless
+        // (a stopped instance, a q typed).
+        diagnosis.wait(Duration::from_secs(1))?;
+        let mut m = monitor.lock().unwrap_or_else(|e| e.into_inner());
+        while let Some(d) = diagnosis.receive()? {
+            if d.reported_class == last_reported {
+                reported_for += 1;
+            } else {
+                last_reported = d.reported_class;
+                reported_for = 0;
+            }
+            m.record(&d, f64::NAN, reported_for);
+        }
+        if let Some(l) = &link {
+            while let Some(h) = l.receive()? {
+                m.record_link(&h, shared::monotonic_ns());
+            }
+        }
+    }
+    screen.stop(Duration::from_secs(2));
+    Ok(())
+}
