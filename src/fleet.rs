@@ -250,8 +250,7 @@ impl Instance {
     /// port is there. board-sim (a benchmark's) is not restarted.
     fn supervise(&mut self, opts: &FleetOptions, bins: &Path, now: u64) {
         let names = self.names(opts.sim.is_some());
-        for i in 0..self.members.len() {
-            let name = names[i];
+        for (i, &name) in names.iter().enumerate().take(self.members.len()) {
             if name == "acquisition" && self.members[i].proc.is_none() {
                 if self.port_present() {
                     match self.spawn(name, opts, bins) {

@@ -151,6 +151,11 @@ pub fn run(plain: bool, count: Option<u64>) -> anyhow::Result<()> {
     let mut next = monotonic_ns();
     if plain || !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         let mut printed = 0u64;
+        // Subscribe first and print a second later: a summary comes once a
+        // second and a new subscriber gets none of the past.
+        fleet.refresh(&node);
+        next += 1_100_000_000;
+        let _ = shared::sleep_until_ns(next);
         while !shutdown::requested() && count.is_none_or(|c| printed < c) {
             fleet.refresh(&node);
             let now = monotonic_ns();

@@ -9,23 +9,9 @@
 //! - [`transport`]: the serial line behind the [`transport::Transport`] trait.
 #![warn(missing_docs)]
 
-/// Logs to stderr through `tracing` (colour only on a terminal); `RUST_LOG`
-/// filters, info by default. Levels: error = fatal or data lost, warn =
-/// degraded but running, info = lifecycle, debug = periodic stats, trace =
-/// per frame.
-/// Under systemd the journal stamps each line, so no time is written.
+/// Logs to stderr (`shared::logging`, info by default; `RUST_LOG` filters).
 pub fn init_logging() {
-    let builder = tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        );
-    if shared::supervisor::stderr_is_journal() {
-        builder.without_time().init();
-    } else {
-        builder.init();
-    }
+    shared::logging::init("info");
 }
 
 pub mod master;

@@ -15,7 +15,6 @@ use std::collections::VecDeque;
 use std::io::Write;
 use std::sync::{Arc, Mutex};
 
-use tracing_subscriber::EnvFilter;
 use tracing_subscriber::fmt::MakeWriter;
 
 /// The last lines logged, for the dashboard.
@@ -114,22 +113,14 @@ static BRIDGE: Iceoryx2ToTracing = Iceoryx2ToTracing;
 /// `to_ring`. Routes iceoryx2's log (warn and above) through tracing.
 /// Call once, first thing.
 pub fn init(to_ring: bool) -> Option<LogRing> {
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let ring = to_ring.then(|| LogRing::new(200));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_target(false);
     let ok = match &ring {
-        Some(r) => builder.with_ansi(false).with_writer(r.clone()).try_init().is_ok(),
-        None => {
-            let b = builder
-                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-                .with_writer(std::io::stderr);
-            // Under systemd the journal stamps each line.
-            if shared::supervisor::stderr_is_journal() {
-                b.without_time().try_init().is_ok()
-            } else {
-                b.try_init().is_ok()
-            }
-        }
+        Some(r) => shared::logging::init_to("info", r.clone(), false),
+        None => shared::logging::init_to(
+            "info",
+            std::io::stderr,
+            std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        ),
     };
     if ok {
         iceoryx2_log::set_logger(&BRIDGE);

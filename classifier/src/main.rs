@@ -22,54 +22,17 @@ struct Cli {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Instance name: services are fdi/INSTANCE/….
-    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
-    instance: String,
-    /// Config file (TOML); this process reads `[classifier]`.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Model: `paper` (Table 4 on R, the default) or a model file.
-    #[arg(long)]
-    model: Option<String>,
-    /// Diagnosis log (CSV), appended to; rotated files sit beside it.
-    /// Default: diagnosis.csv in the state directory.
-    #[arg(long)]
-    log: Option<PathBuf>,
-    /// The instance's state directory (warm state, logs). Default:
-    /// $STATE_DIRECTORY/INSTANCE, /var/lib/fdi/INSTANCE as root, else
-    /// ~/.local/state/fdi/INSTANCE.
-    #[arg(long)]
-    state_dir: Option<PathBuf>,
-    /// Publish diagnoses with back-pressure (nothing lost), for fast runs.
-    #[arg(long)]
-    lossless: bool,
-    /// Screen: auto (dashboard on a terminal, else plain lines), tui, plain, off.
-    #[arg(long, value_enum)]
-    screen: Option<Screen>,
-    /// Consecutive estimates a new class must hold before it is reported [default: 50].
-    #[arg(long)]
-    hold: Option<u32>,
-    /// Probability of the χ² bound past which an estimate is unknown [default: 0.999].
-    #[arg(long = "unknown-p")]
-    unknown_p: Option<f64>,
+    /// The command line of the live classifier, as `shared::args` describes it.
+    #[command(flatten)]
+    a: shared::args::ClassifierArgs,
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum Screen {
-    Auto,
-    Tui,
-    Plain,
-    Off,
-}
-
-impl From<Screen> for ScreenMode {
-    fn from(s: Screen) -> Self {
-        match s {
-            Screen::Auto => Self::Auto,
-            Screen::Tui => Self::Tui,
-            Screen::Plain => Self::Plain,
-            Screen::Off => Self::Off,
-        }
+fn screen_mode(s: shared::args::Screen) -> ScreenMode {
+    match s {
+        shared::args::Screen::Auto => ScreenMode::Auto,
+        shared::args::Screen::Tui => ScreenMode::Tui,
+        shared::args::Screen::Plain => ScreenMode::Plain,
+        shared::args::Screen::Off => ScreenMode::Off,
     }
 }
 
@@ -239,8 +202,9 @@ fn real_main(cli: Cli) -> Result<()> {
 }
 
 fn serve(args: RunArgs) -> Result<()> {
-    shared::ipc::validate_instance(&args.instance)?;
-    let file = shared::config::load_for(&args.instance, args.config.as_deref())?;
+    let args = args.a;
+    shared::ipc::validate_instance(&args.common.instance)?;
+    let file = shared::config::load_for(&args.common.instance, args.common.config.as_deref())?;
     let table: ClassifierConfig = file.table("classifier")?;
     table.realtime.validate("classifier.realtime")?;
     // A relative model or log path is relative to the last file read.
@@ -248,17 +212,23 @@ fn serve(args: RunArgs) -> Result<()> {
     let overrides = Overrides {
         model: args.model,
         log: args.log,
-        lossless: args.lossless,
-        screen: args.screen.map(Into::into),
+        lossless: args.common.lossless,
+        screen: args.screen.map(screen_mode),
         hold: args.hold,
         unknown_probability: args.unknown_p,
     };
     let storage = file.storage()?;
     let period_ms = file.period_ms()?;
-    let state_dir = shared::state::resolve(&args.instance, args.state_dir.as_deref())?;
+    let state_dir =
+        shared::state::resolve(&args.common.instance, args.common.state_dir.as_deref())?;
     // Everything that can be wrong with the inputs fails here, before any log line.
-    let mut settings =
-        Settings::resolve(&args.instance, &table, config_dir.as_deref(), &overrides, &state_dir)?;
+    let mut settings = Settings::resolve(
+        &args.common.instance,
+        &table,
+        config_dir.as_deref(),
+        &overrides,
+        &state_dir,
+    )?;
     settings.storage = storage;
     settings.period_ms = u64::from(period_ms);
     let ring = classifier::logging::init(settings.screen == ScreenMode::Tui);

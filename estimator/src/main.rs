@@ -13,29 +13,9 @@ use shared::Delivery;
 #[derive(Debug, Parser)]
 #[command(name = "estimator", version, args_conflicts_with_subcommands = true)]
 struct Cli {
-    /// Instance name: services fdi/INSTANCE/….
-    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
-    instance: String,
-    /// Config file (TOML): tables `[estimator]`, `[estimator.realtime]`,
-    /// `[motor]`, read over /etc/fdi/fdi.toml and /etc/fdi/INSTANCE.toml
-    /// (later wins).
-    #[arg(long, global = true)]
-    config: Option<PathBuf>,
-    /// Publish with back-pressure (nothing lost; for fast-mode test runs).
-    #[arg(long)]
-    lossless: bool,
-    /// Checkpoint file to resume from and write to (overrides `[estimator]`
-    /// checkpoint; default: estimator.ckpt in the state directory).
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
-    /// The instance's state directory (checkpoint). Default:
-    /// $STATE_DIRECTORY/INSTANCE, /var/lib/fdi/INSTANCE as root, else
-    /// ~/.local/state/fdi/INSTANCE.
-    #[arg(long)]
-    state_dir: Option<PathBuf>,
-    /// Checkpoint interval in ms (overrides `[estimator]` checkpoint_interval_ms; default 5000).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
-    checkpoint_interval_ms: Option<u64>,
+    /// The command line of the live estimator, as `shared::args` describes it.
+    #[command(flatten)]
+    a: shared::args::EstimatorArgs,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -62,7 +42,7 @@ fn load_config(
 }
 
 fn real_main(cli: Cli) -> anyhow::Result<()> {
-    let config = load_config(&cli.instance, cli.config.as_deref())?;
+    let config = load_config(&cli.a.common.instance, cli.a.common.config.as_deref())?;
     match cli.command {
         Some(Command::Replay { input, output }) => {
             config.validate()?;
@@ -86,27 +66,28 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         None => {
-            shared::ipc::validate_instance(&cli.instance)?;
+            shared::ipc::validate_instance(&cli.a.common.instance)?;
             let mut opts = estimator::RunOptions::from_config(config)?;
-            opts.instance = cli.instance;
-            if cli.lossless {
+            opts.instance = cli.a.common.instance;
+            if cli.a.common.lossless {
                 opts.delivery = Delivery::Lossless;
             }
             // A path on the command line is the caller's (relative to the
             // working directory); one in the config file, or the default,
             // lives in the state directory, so the unit's working
             // directory `/` plays no part.
-            opts.checkpoint = match cli.checkpoint {
+            opts.checkpoint = match cli.a.checkpoint {
                 Some(path) => Some(std::path::absolute(&path)?),
                 None => {
-                    let dir = shared::state::resolve(&opts.instance, cli.state_dir.as_deref())?;
+                    let dir =
+                        shared::state::resolve(&opts.instance, cli.a.common.state_dir.as_deref())?;
                     Some(match opts.checkpoint.take() {
                         Some(p) => dir.join(p),
                         None => dir.join("estimator.ckpt"),
                     })
                 }
             };
-            if let Some(ms) = cli.checkpoint_interval_ms {
+            if let Some(ms) = cli.a.checkpoint_interval_ms {
                 opts.checkpoint_interval = Duration::from_millis(ms);
             }
             estimator::run(&opts)?;
@@ -116,19 +97,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn init_logging() {
-    use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
-    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(ansi);
-    // Under systemd the journal stamps each line.
-    if shared::supervisor::stderr_is_journal() {
-        builder.without_time().init();
-    } else {
-        builder.init();
-    }
+    shared::logging::init("info");
 }
 
 fn one_line(s: &str) -> String {

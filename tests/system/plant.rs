@@ -120,7 +120,14 @@ fn a_plant_of_simulated_motors_keeps_each_motor_to_itself() {
         let log = state.join(name).join("diagnosis.csv");
         let n = (*secs * 50.0) as u64;
         assert_eq!(log_rows(&log), (0..n).collect::<Vec<_>>(), "{name}: each own frame once");
-        let reported = column(&log, "class");
+        // The diagnoses of frames: after the scenario's end come `stale`
+        // heartbeats, which name no class.
+        let reported: Vec<String> = column(&log, "class")
+            .into_iter()
+            .zip(column(&log, "state"))
+            .filter(|(_, st)| st != "stale")
+            .map(|(c, _)| c)
+            .collect();
         assert_eq!(reported.last().map(String::as_str), Some(class.to_string().as_str()), "{name}");
         let wrong =
             reported.iter().filter(|c| c.parse::<i32>().is_ok_and(|c| c != *class as i32)).count();
@@ -170,7 +177,7 @@ fn a_killed_process_stays_with_its_motor() {
     assert!(st.success(), "fdi run: {st}\n{summary}\n{err}");
     assert!(err.contains(&format!("{a}: estimator exited")), "{err}");
     assert!(!err.contains(&format!("{b}: estimator exited")), "{err}");
-    assert!(summary.contains(&format!("restarts: estimator 1")), "{summary}");
+    assert!(summary.contains("restarts: estimator 1"), "{summary}");
     drop(boards);
 }
 

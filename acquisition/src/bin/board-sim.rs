@@ -7,7 +7,6 @@
 //! Prints `ready <link> -> <device>` on stdout once the line is up.
 
 use std::io::Write;
-use std::path::PathBuf;
 use std::time::Duration;
 
 use acquisition::sim::{Line, Profile, Scenario, SimConfig, run};
@@ -19,36 +18,9 @@ use clap::Parser;
 #[derive(Debug, Parser)]
 #[command(name = "board-sim", version)]
 struct Args {
-    /// Create a pseudo-terminal and make this path a symbolic link to it.
-    #[arg(long, conflicts_with = "port", required_unless_present = "port")]
-    link: Option<PathBuf>,
-    /// Drive a real serial device instead (19200 8N1).
-    #[arg(long)]
-    port: Option<String>,
-    /// Send as fast as the reader takes frames instead of in real time.
-    #[arg(long)]
-    fast: bool,
-    /// Scenario: paper-1, paper-2, paper-3 or a TOML file.
-    #[arg(long, default_value = "paper-1")]
-    scenario: String,
-    /// Motor profile: paper or ideal.
-    #[arg(long, default_value = "paper")]
-    profile: String,
-    /// Seed of all randomness (same seed, same bytes).
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Instance name: the truth goes out on fdi/INSTANCE/truth.
-    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
-    instance: String,
-    /// Do not publish the truth channel.
-    #[arg(long)]
-    no_truth: bool,
-    /// Seconds to wait for token return after the scenario's end.
-    #[arg(long, default_value_t = 10.0)]
-    linger: f64,
-    /// Override the scenario's duration (s of motor time).
-    #[arg(long)]
-    duration: Option<f64>,
+    /// The command line, as `shared::args` describes it for every user.
+    #[command(flatten)]
+    a: shared::args::BoardSimArgs,
 }
 
 fn main() {
@@ -60,7 +32,7 @@ fn main() {
 }
 
 fn real_main() -> anyhow::Result<()> {
-    let args = Args::parse();
+    let args = Args::parse().a;
     shared::ipc::validate_instance(&args.instance)?;
     shared::shutdown::install().context("installing signal handlers")?;
     let Some(profile) = Profile::by_name(&args.profile) else {
