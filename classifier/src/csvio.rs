@@ -27,16 +27,28 @@ struct Newlines {
     open_run: Option<u64>,
     /// Newlines before the last record asked about.
     before: usize,
+    /// A `\r` whose next byte has not been seen yet.
+    pending_cr: Option<u64>,
 }
 
 impl Newlines {
     fn note(&mut self, bytes: &[u8]) {
         for (i, &b) in bytes.iter().enumerate() {
             let at = self.read + i as u64;
+            // A line ends at `\n`, `\r\n` or a `\r` alone (as the csv
+            // crate reads it): a `\r` counts once the next byte shows it is
+            // not the first half of `\r\n`.
+            if let Some(cr) = self.pending_cr.take()
+                && b != b'\n'
+            {
+                self.ahead.push_back(cr);
+            }
             if b == b'\n' || b == b'\r' {
                 self.open_run.get_or_insert(at);
                 if b == b'\n' {
                     self.ahead.push_back(at);
+                } else {
+                    self.pending_cr = Some(at);
                 }
             } else if let Some(start) = self.open_run.take() {
                 self.runs.push_back((start, at));
@@ -280,17 +292,40 @@ mod tests {
     }
 
     #[test]
+    fn a_lone_carriage_return_ends_a_line() {
+        let text = "a,b\r1,2\r\n3,4\r5,6\n";
+        let mut sut = CsvReader::new(Box::new(text.as_bytes()) as Box<dyn Read>, "f").unwrap();
+        let mut got = Vec::new();
+        while sut.next_record().unwrap() {
+            got.push(sut.line_no());
+        }
+        assert_eq!(got, [2, 3, 4]);
+        // The fuzzer's find: a header ended by a lone `\r`, then a bad byte.
+        let crash: &[u8] = b"seq,r_ohm,ke_v_per_rpm,p_rr,p_kr_ohm\r\x8a2.2\r\n2.5\r\n,1e-3,1e-9\n2,2.3264,0.0297,1e-3,1e-9\n3,3.5,0.04,1e-3,1e-9\n\n4, 2.9 ,0.03,0,0\n";
+        if let Ok(mut sut) = CsvReader::new(Box::new(crash) as Box<dyn Read>, "f") {
+            while let Ok(true) = sut.next_record() {
+                assert!(sut.line_no() >= 2, "a record is never on the header's line");
+            }
+        }
+    }
+
+    #[test]
     fn lines_hold_across_reads_and_buffers() {
         let kinds = ["", "  ", "1,2", "3", "", "\"4\",5", "\r"];
         let mut text = String::from("a,b\r\n");
         let mut want = Vec::new();
+        // A lone `\r` ends a line (as the csv crate reads it): "\r" then
+        // "\r\n" is two line ends, "\r" then "\n" one.
+        let mut line = 2;
         for k in 0..20_000usize {
             let kind = (k * 7919) % kinds.len();
             text.push_str(kinds[kind]);
-            text.push_str(if k % 3 == 0 { "\r\n" } else { "\n" });
+            let crlf = k % 3 == 0;
+            text.push_str(if crlf { "\r\n" } else { "\n" });
             if [2, 3, 5].contains(&kind) {
-                want.push(k + 2);
+                want.push(line);
             }
+            line += if kinds[kind] == "\r" && crlf { 2 } else { 1 };
         }
         for trickle in [false, true] {
             let mut sut = if trickle {
