@@ -18,7 +18,8 @@ use hdrhistogram::Histogram;
 use shared::args::{self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, Common, EstimatorArgs};
 use shared::{Inlet, InstanceLock, Stats, StorageConfig, Topic, monotonic_ns, shutdown};
 
-use crate::procs::{Backoff, LogSpec, Proc, Stdout, Usage, binaries_dir, stop_all};
+use crate::procs::{LogSpec, Proc, Stdout, Usage, binaries_dir, stop_all};
+use crate::supervise::{Event, Member, OnExit, Supervisor};
 
 /// One motor of a fleet.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,25 +66,17 @@ pub struct FleetOptions {
     pub report_every_s: u64,
 }
 
-/// One supervised process of a motor.
-#[derive(Debug)]
-struct Member {
-    proc: Option<Proc>,
-    backoff: Backoff,
-}
-
 /// One motor's processes and what it reported.
 #[derive(Debug)]
 struct Instance {
     motor: Motor,
-    /// acquisition, estimator, classifier; board-sim first in a benchmark.
-    members: Vec<Member>,
+    /// board-sim first in a benchmark; classifier, estimator, acquisition.
+    sup: Supervisor<Proc>,
     stats: Inlet<Stats>,
     last: Option<Stats>,
     /// At the start and the end of the measured window: when (launcher's
     /// clock), the last summary then, and the processes' use.
     window: [Option<Snapshot>; 2],
-    port_missing: bool,
     _lock: InstanceLock,
 }
 
@@ -107,6 +100,9 @@ pub struct MotorResult {
     pub e2e: Option<Histogram<u64>>,
     /// Frames diagnosed in the measured window.
     pub frames: u64,
+    /// Diagnoses later than the frame period in the measured window (the
+    /// whole run's if the window has no summary at its start).
+    pub misses: u64,
     /// Whether `frames` is the window over the period (binaries that
     /// publish no summary, e.g. an older build under `--bin-dir`) rather
     /// than counted.
@@ -119,11 +115,20 @@ pub struct MotorResult {
     pub restarts: Vec<(&'static str, u32)>,
 }
 
-/// The launcher's names of a motor's processes, in start order.
-const FDI: [&str; 3] = ["classifier", "estimator", "acquisition"];
+/// The order processes stop in, group by group: acquisition first (it
+/// returns the token), then the rest, all motors together.
+pub const STOP_ORDER: [&[&str]; 3] =
+    [&["acquisition"], &["estimator", "classifier"], &["board-sim"]];
 
 fn log_spec(dir: &Path, name: &str, storage: StorageConfig) -> LogSpec {
     LogSpec { path: dir.join(format!("{name}.log")), storage, state_dir: dir.to_owned() }
+}
+
+/// Prints what happened to an instance's processes, one line each.
+fn say(instance: &str, events: &mut Vec<Event>) {
+    for e in events.drain(..) {
+        eprintln!("fdi: {instance}: {e}");
+    }
 }
 
 impl Instance {
@@ -151,150 +156,57 @@ impl Instance {
         }
         std::fs::create_dir_all(&motor.state_dir)?;
         let stats = Inlet::open(node, &motor.instance, Topic::Stats)?;
-        let mut inst = Self {
-            motor,
-            members: Vec::new(),
-            stats,
-            last: None,
-            window: [None, None],
-            port_missing: false,
-            _lock: lock,
-        };
-        let now = monotonic_ns();
+        let mut members = Vec::with_capacity(4);
+        let dir = &motor.state_dir;
         if let Some(sim) = &opts.sim {
             let a = BoardSimArgs {
-                link: Some(PathBuf::from(&inst.motor.port)),
+                link: Some(PathBuf::from(&motor.port)),
                 fast: opts.lossless,
                 scenario: sim.scenario.clone(),
                 seed: sim.seed + index,
-                instance: inst.motor.instance.clone(),
+                instance: motor.instance.clone(),
                 no_truth: true,
                 // The scenario must outlast the benchmark.
                 duration: opts.duration.map(|d| d + 60.0),
                 ..BoardSimArgs::default()
             };
-            let log = log_spec(&inst.motor.state_dir, "board-sim", opts.storage);
-            let mut p = Proc::start_typed(bins, &a, Stdout::Piped, log)?;
-            p.wait_line("ready")?;
-            inst.members.push(Member { proc: Some(p), backoff: Backoff::started(now) });
-        }
-        for name in FDI {
-            let p = if name == "acquisition" && !inst.port_present() {
-                None
-            } else {
-                Some(inst.spawn(name, opts, bins)?)
-            };
-            inst.members.push(Member { proc: p, backoff: Backoff::started(now) });
-        }
-        Ok(inst)
-    }
-
-    fn port_present(&mut self) -> bool {
-        let present = Path::new(&self.motor.port).exists();
-        if !present && !self.port_missing {
-            eprintln!(
-                "fdi: {}: serial port {} is missing (adapter unplugged or wrong path?); acquisition starts when it appears, the other motors run",
-                self.motor.instance, self.motor.port
+            let p = Proc::prepare_typed(
+                bins,
+                &a,
+                Stdout::Piped,
+                log_spec(dir, "board-sim", opts.storage),
             );
-        } else if present && self.port_missing {
-            eprintln!("fdi: {}: serial port {} is back", self.motor.instance, self.motor.port);
+            members.push(Member::new(p).on_exit(OnExit::Leave).ready_line("ready"));
         }
-        self.port_missing = !present;
-        present
-    }
-
-    fn spawn(&self, name: &str, opts: &FleetOptions, bins: &Path) -> anyhow::Result<Proc> {
-        let m = &self.motor;
         let common = Common {
-            instance: m.instance.clone(),
+            instance: motor.instance.clone(),
             config: opts.config.clone(),
-            state_dir: Some(m.state_dir.clone()),
+            state_dir: Some(dir.clone()),
             lossless: opts.lossless,
         };
-        let log = log_spec(&m.state_dir, name, opts.storage);
-        match name {
-            "classifier" => {
-                let a = ClassifierArgs {
-                    common,
-                    screen: Some(args::Screen::Off),
-                    ..ClassifierArgs::default()
-                };
-                Proc::start_typed(bins, &a, Stdout::Null, log)
-            }
-            "estimator" => {
-                let a = EstimatorArgs { common, ..EstimatorArgs::default() };
-                Proc::start_typed(bins, &a, Stdout::Null, log)
-            }
-            _ => {
-                let a = AcquisitionArgs {
-                    common,
-                    port: Some(m.port.clone()),
-                    wait_subscribers: usize::from(opts.lossless),
-                    ..AcquisitionArgs::default()
-                };
-                Proc::start_typed(bins, &a, Stdout::Null, log)
-            }
-        }
-    }
-
-    fn names(&self, sim: bool) -> Vec<&'static str> {
-        let mut v = Vec::with_capacity(4);
-        if sim {
-            v.push("board-sim");
-        }
-        v.extend(FDI);
-        v
-    }
-
-    /// Restarts what exited (with backoff) and starts acquisition once its
-    /// port is there. board-sim (a benchmark's) is not restarted.
-    fn supervise(&mut self, opts: &FleetOptions, bins: &Path, now: u64) {
-        let names = self.names(opts.sim.is_some());
-        for (i, &name) in names.iter().enumerate().take(self.members.len()) {
-            if name == "acquisition" && self.members[i].proc.is_none() {
-                if self.port_present() {
-                    match self.spawn(name, opts, bins) {
-                        Ok(p) => {
-                            self.members[i].proc = Some(p);
-                            self.members[i].backoff = Backoff::started(now);
-                        }
-                        Err(e) => {
-                            eprintln!("fdi: {}: starting acquisition: {e:#}", self.motor.instance)
-                        }
-                    }
-                }
-                continue;
-            }
-            let inst = self.motor.instance.clone();
-            let m = &mut self.members[i];
-            let Some(p) = m.proc.as_mut() else { continue };
-            if m.backoff.due_ns.is_some() {
-                if m.backoff.due(now) {
-                    match p.restart() {
-                        Ok(()) => {
-                            eprintln!("fdi: {inst}: {name} restarted (restart {})", p.restarts)
-                        }
-                        Err(e) => {
-                            eprintln!(
-                                "fdi: {inst}: restarting {name} failed ({e:#}); trying again"
-                            );
-                            m.backoff.retry(now);
-                        }
-                    }
-                }
-                continue;
-            }
-            let Some(st) = p.exited() else { continue };
-            if name == "board-sim" {
-                continue;
-            }
-            let delay = m.backoff.exited(now);
-            eprintln!(
-                "fdi: {inst}: {name} exited ({st}); restarting it in {:.0} s (see {})",
-                delay.as_secs_f64(),
-                p.log_path().display()
-            );
-        }
+        let log = |name| log_spec(dir, name, opts.storage);
+        let a = ClassifierArgs {
+            common: common.clone(),
+            screen: Some(args::Screen::Off),
+            ..ClassifierArgs::default()
+        };
+        members.push(Member::new(Proc::prepare_typed(bins, &a, Stdout::Null, log("classifier"))));
+        let a = EstimatorArgs { common: common.clone(), ..EstimatorArgs::default() };
+        members.push(Member::new(Proc::prepare_typed(bins, &a, Stdout::Null, log("estimator"))));
+        let a = AcquisitionArgs {
+            common,
+            port: Some(motor.port.clone()),
+            wait_subscribers: usize::from(opts.lossless),
+            ..AcquisitionArgs::default()
+        };
+        let p = Proc::prepare_typed(bins, &a, Stdout::Null, log("acquisition"));
+        members.push(Member::new(p).needs(&motor.port));
+        let mut sup = Supervisor::new(members);
+        let mut events = Vec::new();
+        let started = sup.start(monotonic_ns(), Path::exists, &mut events);
+        say(&motor.instance, &mut events);
+        started?;
+        Ok(Self { motor, sup, stats, last: None, window: [None, None], _lock: lock })
     }
 
     fn take_stats(&mut self) {
@@ -304,7 +216,7 @@ impl Instance {
     }
 
     fn usage(&self) -> Vec<Option<Usage>> {
-        self.members.iter().map(|m| m.proc.as_ref().and_then(|p| Usage::of(p.pid()))).collect()
+        self.sup.members().iter().map(|m| m.child.pid().and_then(Usage::of)).collect()
     }
 }
 
@@ -336,12 +248,14 @@ pub fn run(opts: &FleetOptions) -> anyhow::Result<Vec<MotorResult>> {
     let warmup_ns = (opts.warmup_s.max(0.0) * 1e9) as u64;
     let mut measuring = false;
     let mut next_report = start + opts.report_every_s * 1_000_000_000;
+    let mut events = Vec::new();
     while !shutdown::requested() {
         next += tick;
         let _ = shared::sleep_until_ns(next);
         let now = monotonic_ns();
         for inst in &mut fleet {
-            inst.supervise(opts, &bins, now);
+            inst.sup.tick(now, Path::exists, &mut events);
+            say(&inst.motor.instance, &mut events);
             inst.take_stats();
         }
         // The window opens at the first tick after the warm-up where every
@@ -376,24 +290,26 @@ pub fn run(opts: &FleetOptions) -> anyhow::Result<Vec<MotorResult>> {
         }
     }
     // Acquisition first (it returns the token), then the rest, all motors together.
-    let sim = opts.sim.is_some();
-    for group in [&["acquisition"][..], &["estimator", "classifier"], &["board-sim"]] {
-        let mut procs: Vec<&mut Proc> = Vec::new();
-        for inst in &mut fleet {
-            let names = inst.names(sim);
-            for (m, name) in inst.members.iter_mut().zip(names) {
-                if group.contains(&name)
-                    && let Some(p) = m.proc.as_mut()
-                {
-                    procs.push(p);
-                }
-            }
-        }
+    for group in STOP_ORDER {
+        let mut procs: Vec<&mut Proc> = fleet
+            .iter_mut()
+            .flat_map(|inst| inst.sup.members_mut())
+            .map(|m| &mut m.child)
+            .filter(|p| group.contains(&p.name))
+            .collect();
         stop_all(&mut procs, Duration::from_secs(5));
     }
     let mut results = Vec::with_capacity(fleet.len());
     for inst in &fleet {
-        let names = inst.names(sim);
+        let names: Vec<&'static str> = inst.sup.members().iter().map(|m| m.child.name).collect();
+        let misses = match &inst.window {
+            [Some(Snapshot { stats: Some(s0), .. }), Some(Snapshot { stats: Some(s1), .. })]
+                if s0.started_ns == s1.started_ns =>
+            {
+                s1.deadline_misses.saturating_sub(s0.deadline_misses)
+            }
+            _ => inst.last.map_or(0, |s| s.deadline_misses),
+        };
         let (frames, frames_estimated, window_s, usage, e2e) = match &inst.window {
             [Some(a), Some(b)] => {
                 let usage = names
@@ -420,14 +336,11 @@ pub fn run(opts: &FleetOptions) -> anyhow::Result<Vec<MotorResult>> {
             last: inst.last,
             e2e,
             frames,
+            misses,
             frames_estimated,
             window_s,
             usage,
-            restarts: names
-                .iter()
-                .zip(&inst.members)
-                .map(|(n, m)| (*n, m.proc.as_ref().map_or(0, |p| p.restarts)))
-                .collect(),
+            restarts: inst.sup.restarts(),
         });
     }
     Ok(results)
@@ -513,7 +426,7 @@ pub fn format_bench(results: &[MotorResult], period_ms: u8) -> String {
         tot_rss += rss;
         tot_frames += r.frames;
         window = window.max(r.window_s);
-        let misses = r.last.map_or(0, |s| s.deadline_misses);
+        let misses = r.misses;
         tot_misses += misses;
         let q = |p: f64| {
             r.e2e

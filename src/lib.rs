@@ -7,9 +7,12 @@
 //!                                                  fdi (this crate): timeline, latency
 //! ```
 //!
-//! - [`system::run`] starts every process of one instance, watches the
-//!   frames, diagnoses and truth, stops everything cleanly, and writes the
-//!   summary ([`report`]) and the latency histograms ([`latency`]).
+//! - [`system::run`] runs one instance (the demo, `fdi run --port`): in
+//!   simulation it watches the frames, diagnoses and truth; it stops
+//!   everything cleanly and writes the summary ([`report`]).
+//! - [`fleet`] runs many (a plant file, `fdi bench latency --motors N`).
+//! - [`supervise`] starts, restarts and holds back one instance's
+//!   processes, the same for both.
 //! - [`check`] tells an installer what an instance still lacks (`fdi check`).
 //! - [`procs`] finds, starts and stops the process binaries.
 //! - [`plots`] draws the run as PNG (the paper's Fig. 8 and 9, and the latency).
@@ -25,5 +28,6 @@ pub mod plots;
 pub mod procs;
 pub mod report;
 pub mod stream;
+pub mod supervise;
 pub mod system;
 pub mod top;

@@ -79,9 +79,10 @@ pub struct Proc {
     args: Vec<String>,
     out: Stdout,
     log: LogSpec,
-    child: Child,
+    /// `None` until it is first started ([`Proc::prepare`]).
+    child: Option<Child>,
     status: Option<ExitStatus>,
-    /// Times it was restarted.
+    /// Times it was started again after its first start.
     pub restarts: u32,
 }
 
@@ -179,7 +180,31 @@ fn spawn(
 }
 
 impl Proc {
-    /// Starts `bin` with `args`; stderr goes to the log `log`, stdout as `out` says.
+    /// A process that will run `bin` with `args` once [`Proc::launch`]ed;
+    /// stderr goes to the log `log`, stdout as `out` says.
+    pub fn prepare(
+        name: &'static str,
+        bin: &Path,
+        args: Vec<String>,
+        out: Stdout,
+        log: LogSpec,
+    ) -> Self {
+        Self { name, bin: bin.to_owned(), args, out, log, child: None, status: None, restarts: 0 }
+    }
+
+    /// The process that `args` describe, from `bins` (the typed command
+    /// line of [`shared::args`]), not started yet.
+    pub fn prepare_typed<A: shared::args::ProcessArgs>(
+        bins: &Path,
+        args: &A,
+        out: Stdout,
+        log: LogSpec,
+    ) -> Self {
+        let argv = args.to_args().into_iter().map(|a| a.to_string_lossy().into_owned()).collect();
+        Self::prepare(A::BINARY, &bins.join(A::BINARY), argv, out, log)
+    }
+
+    /// Starts `bin` with `args` at once ([`Proc::prepare`], then [`Proc::launch`]).
     pub fn start(
         name: &'static str,
         bin: &Path,
@@ -187,28 +212,37 @@ impl Proc {
         out: Stdout,
         log: LogSpec,
     ) -> anyhow::Result<Self> {
-        let child = spawn(name, bin, &args, out, &log)?;
-        Ok(Self { name, bin: bin.to_owned(), args, out, log, child, status: None, restarts: 0 })
+        let mut p = Self::prepare(name, bin, args, out, log);
+        p.launch()?;
+        Ok(p)
     }
 
-    /// Starts the process that `args` describe, from `bins` (the typed
-    /// command line of [`shared::args`]).
+    /// Starts the process that `args` describe at once.
     pub fn start_typed<A: shared::args::ProcessArgs>(
         bins: &Path,
         args: &A,
         out: Stdout,
         log: LogSpec,
     ) -> anyhow::Result<Self> {
-        let argv = args.to_args().into_iter().map(|a| a.to_string_lossy().into_owned()).collect();
-        Self::start(A::BINARY, &bins.join(A::BINARY), argv, out, log)
+        let mut p = Self::prepare_typed(bins, args, out, log);
+        p.launch()?;
+        Ok(p)
+    }
+
+    /// Starts it: the first time, or again with the same arguments after
+    /// it exited (then it counts as a restart).
+    pub fn launch(&mut self) -> anyhow::Result<()> {
+        let child = spawn(self.name, &self.bin, &self.args, self.out, &self.log)?;
+        if self.child.replace(child).is_some() {
+            self.restarts += 1;
+        }
+        self.status = None;
+        Ok(())
     }
 
     /// Starts it again with the same arguments (after it exited).
     pub fn restart(&mut self) -> anyhow::Result<()> {
-        self.child = spawn(self.name, &self.bin, &self.args, self.out, &self.log)?;
-        self.status = None;
-        self.restarts += 1;
-        Ok(())
+        self.launch()
     }
 
     /// Its log file.
@@ -216,17 +250,17 @@ impl Proc {
         &self.log.path
     }
 
-    /// The process id.
-    pub fn pid(&self) -> u32 {
-        self.child.id()
+    /// The process id, once started.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
     }
 
     /// Reads the child's stdout until a line starting with `prefix`.
     pub fn wait_line(&mut self, prefix: &str) -> anyhow::Result<String> {
         let out = self
             .child
-            .stdout
-            .take()
+            .as_mut()
+            .and_then(|c| c.stdout.take())
             .ok_or_else(|| anyhow::anyhow!("{} has no stdout", self.name))?;
         let mut reader = std::io::BufReader::new(out);
         let mut line = String::new();
@@ -255,21 +289,26 @@ impl Proc {
     /// The exit status if it has exited.
     pub fn exited(&mut self) -> Option<ExitStatus> {
         if self.status.is_none() {
-            self.status = self.child.try_wait().ok().flatten();
+            self.status = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten());
         }
         self.status
     }
 
     /// Sends `sig`.
     pub fn signal(&self, sig: i32) {
-        if self.status.is_none() {
+        if let (None, Some(c)) = (self.status, &self.child) {
             // SAFETY: kill(2) on our own child.
-            unsafe { libc::kill(self.child.id() as i32, sig) };
+            unsafe { libc::kill(c.id() as i32, sig) };
         }
     }
 
     /// SIGTERM, then up to `grace` for it to exit, then SIGKILL.
     pub fn stop(&mut self, grace: Duration) -> ExitStatus {
+        use std::os::unix::process::ExitStatusExt as _;
+        if self.child.is_none() {
+            // Never started (its port never appeared): nothing to stop.
+            return ExitStatus::from_raw(0);
+        }
         if let Some(s) = self.exited() {
             return s;
         }
@@ -281,8 +320,9 @@ impl Proc {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        let _ = self.child.kill();
-        let s = self.child.wait().expect("wait after kill");
+        let child = self.child.as_mut().expect("started");
+        let _ = child.kill();
+        let s = child.wait().expect("wait after kill");
         self.status = Some(s);
         s
     }
@@ -290,9 +330,11 @@ impl Proc {
 
 impl Drop for Proc {
     fn drop(&mut self) {
-        if self.exited().is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
+        if self.exited().is_none()
+            && let Some(c) = &mut self.child
+        {
+            let _ = c.kill();
+            let _ = c.wait();
         }
     }
 }

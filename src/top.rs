@@ -84,7 +84,10 @@ fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; 10] {
     };
     let age = now_ns.saturating_sub(s.t_ns) as f64 / 1e9;
     let state = if age > STALE_S { "gone".to_owned() } else { s.state().as_str().to_owned() };
-    let period_s = shared::protocol::DEFAULT_PERIOD_S;
+    let period_s = match s.period_ms {
+        0 => shared::protocol::DEFAULT_PERIOD_S,
+        ms => f64::from(ms) / 1e3,
+    };
     let change = if s.since_change == u64::MAX {
         format!("none ({})", s.changes)
     } else {
@@ -234,10 +237,6 @@ fn open_dashboard(instance: &str) {
 /// The interactive table.
 mod tui {
     use super::*;
-    use nix::sys::termios::{self, LocalFlags, SetArg, SpecialCharacterIndices, Termios};
-    use ratatui::Terminal;
-    use ratatui::backend::CrosstermBackend;
-    use ratatui::crossterm::{cursor, execute, terminal};
     use ratatui::layout::Constraint;
     use ratatui::style::{Modifier, Style};
     use ratatui::widgets::{Block, Borders, Row as TRow, Table, TableState};
@@ -253,45 +252,18 @@ mod tui {
 
     /// The terminal while the table is up; restored on drop.
     pub struct Screen {
-        terminal: Terminal<CrosstermBackend<std::io::Stdout>>,
-        saved: Option<Termios>,
-        active: bool,
+        raw: classifier::RawTerminal,
     }
 
     impl Screen {
         pub fn enter() -> std::io::Result<Self> {
-            let stdin = std::io::stdin();
-            let saved = termios::tcgetattr(&stdin).ok();
-            if let Some(old) = &saved {
-                let mut t = old.clone();
-                t.local_flags.remove(LocalFlags::ECHO | LocalFlags::ICANON);
-                t.local_flags.insert(LocalFlags::ISIG);
-                t.control_chars[SpecialCharacterIndices::VMIN as usize] = 1;
-                t.control_chars[SpecialCharacterIndices::VTIME as usize] = 0;
-                termios::tcsetattr(&stdin, SetArg::TCSANOW, &t).map_err(std::io::Error::from)?;
-            }
-            execute!(std::io::stdout(), terminal::EnterAlternateScreen, cursor::Hide)?;
-            let terminal = Terminal::new(CrosstermBackend::new(std::io::stdout()))?;
-            let mut me = Self { terminal, saved, active: true };
-            me.terminal.clear()?;
-            Ok(me)
+            Ok(Self { raw: classifier::RawTerminal::enter()? })
         }
 
         /// Gives the terminal back (to open a dashboard).
         pub fn suspend(mut self) -> std::io::Result<()> {
-            self.restore();
+            self.raw.restore();
             Ok(())
-        }
-
-        fn restore(&mut self) {
-            if !self.active {
-                return;
-            }
-            self.active = false;
-            let _ = execute!(std::io::stdout(), cursor::Show, terminal::LeaveAlternateScreen);
-            if let Some(t) = &self.saved {
-                let _ = termios::tcsetattr(std::io::stdin(), SetArg::TCSANOW, t);
-            }
         }
 
         pub fn draw(&mut self, rows: &[[String; 10]], selected: usize) -> std::io::Result<()> {
@@ -308,7 +280,7 @@ mod tui {
             if n > 0 {
                 state.select(Some(selected));
             }
-            self.terminal.draw(|f| f.render_stateful_widget(table, f.area(), &mut state))?;
+            self.raw.terminal.draw(|f| f.render_stateful_widget(table, f.area(), &mut state))?;
             Ok(())
         }
 
@@ -337,12 +309,6 @@ mod tui {
                 [] => Key::Quit,
                 _ => Key::Other,
             }))
-        }
-    }
-
-    impl Drop for Screen {
-        fn drop(&mut self) {
-            self.restore();
         }
     }
 }

@@ -49,6 +49,8 @@ pub mod logging;
 pub mod model;
 mod offline;
 mod screen;
+/// The terminal taken over by a full-screen view (the dashboard, `fdi top`).
+pub use screen::tui::RawTerminal;
 mod service;
 mod train;
 mod warm;

@@ -427,8 +427,11 @@ pub struct Stats {
     pub instant_class: i32,
     /// The last diagnosis's [`DiagnosisState`] as its `u8`.
     pub state: u8,
+    /// The instance's frame period (ms): `since_change` frames are
+    /// `since_change × period_ms` ms (0 from a classifier that did not say).
+    pub period_ms: u8,
     /// Padding, always 0.
-    pub _pad: [u8; 7],
+    pub _pad: [u8; 6],
     /// Posterior of the reported class (of the most probable one while no
     /// class is reported).
     pub posterior: f64,

@@ -13,20 +13,25 @@ use ratatui::crossterm::{cursor, execute, terminal};
 
 use super::View;
 
-/// The dashboard's terminal.
-pub struct Tui {
-    terminal: Terminal<CrosstermBackend<Stdout>>,
+/// A terminal taken over on stdout: alternate screen, hidden cursor, no
+/// echo, no line buffering, signals kept (ISIG). Given back by
+/// [`RawTerminal::restore`] or on drop. The dashboard and `fdi top` both
+/// draw on one.
+pub struct RawTerminal {
+    /// The ratatui terminal to draw on.
+    pub terminal: Terminal<CrosstermBackend<Stdout>>,
     saved: Option<Termios>,
+    active: bool,
 }
 
-impl core::fmt::Debug for Tui {
+impl core::fmt::Debug for RawTerminal {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Tui").finish_non_exhaustive()
+        f.debug_struct("RawTerminal").field("active", &self.active).finish_non_exhaustive()
     }
 }
 
-impl Tui {
-    /// Takes over the terminal on stdout.
+impl RawTerminal {
+    /// Takes over the terminal on stdout (stdin's modes saved for the restore).
     pub fn enter() -> std::io::Result<Self> {
         let stdin = std::io::stdin();
         let saved = termios::tcgetattr(&stdin).ok();
@@ -42,7 +47,7 @@ impl Tui {
         let entered = execute!(stdout, terminal::EnterAlternateScreen, cursor::Hide);
         let tui = Terminal::new(CrosstermBackend::new(std::io::stdout()));
         let mut me = match (entered, tui) {
-            (Ok(()), Ok(terminal)) => Self { terminal, saved },
+            (Ok(()), Ok(terminal)) => Self { terminal, saved, active: true },
             (Err(e), _) | (_, Err(e)) => {
                 restore(&saved);
                 return Err(e);
@@ -52,9 +57,35 @@ impl Tui {
         Ok(me)
     }
 
+    /// Gives the terminal back as it was (once; drop does it too).
+    pub fn restore(&mut self) {
+        if std::mem::replace(&mut self.active, false) {
+            restore(&self.saved);
+        }
+    }
+}
+
+impl Drop for RawTerminal {
+    fn drop(&mut self) {
+        self.restore();
+    }
+}
+
+/// The dashboard's terminal.
+#[derive(Debug)]
+pub struct Tui {
+    raw: RawTerminal,
+}
+
+impl Tui {
+    /// Takes over the terminal on stdout.
+    pub fn enter() -> std::io::Result<Self> {
+        Ok(Self { raw: RawTerminal::enter()? })
+    }
+
     /// Redraws.
     pub fn draw(&mut self, view: &View, logs: &[String]) -> std::io::Result<()> {
-        self.terminal.draw(|f| super::dashboard::render(f, view, logs))?;
+        self.raw.terminal.draw(|f| super::dashboard::render(f, view, logs))?;
         Ok(())
     }
 
@@ -83,11 +114,5 @@ fn restore(saved: &Option<Termios>) {
     let _ = execute!(stdout, terminal::LeaveAlternateScreen, cursor::Show);
     if let Some(t) = saved {
         let _ = termios::tcsetattr(std::io::stdin(), SetArg::TCSANOW, t);
-    }
-}
-
-impl Drop for Tui {
-    fn drop(&mut self) {
-        restore(&self.saved);
     }
 }
