@@ -15,7 +15,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
-use shared::args::{self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, Common, EstimatorArgs};
+use shared::args::{
+    self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, Common, EstimatorArgs, PlantLinkArgs,
+};
 use shared::{Inlet, InstanceLock, Stats, StorageConfig, Topic, monotonic_ns, shutdown};
 
 use crate::procs::{LogSpec, Proc, Stdout, Usage, binaries_dir, stop_all};
@@ -116,9 +118,10 @@ pub struct MotorResult {
 }
 
 /// The order processes stop in, group by group: acquisition first (it
-/// returns the token), then the rest, all motors together.
+/// returns the token), then the rest, all motors together; the plant link
+/// last, after it has the final diagnosis.
 pub const STOP_ORDER: [&[&str]; 3] =
-    [&["acquisition"], &["estimator", "classifier"], &["board-sim"]];
+    [&["acquisition"], &["estimator", "classifier"], &["board-sim", "plant-link"]];
 
 fn log_spec(dir: &Path, name: &str, storage: StorageConfig) -> LogSpec {
     LogSpec { path: dir.join(format!("{name}.log")), storage, state_dir: dir.to_owned() }
@@ -140,12 +143,17 @@ impl Instance {
         index: u64,
     ) -> anyhow::Result<Self> {
         let lock = InstanceLock::acquire(&motor.instance, "fdi")?;
-        let kinds: &[&str] = if opts.sim.is_some() {
-            &["acquisition", "estimator", "classifier", "board-sim"]
-        } else {
-            &["acquisition", "estimator", "classifier"]
-        };
-        for &kind in kinds {
+        let mut kinds = vec!["acquisition", "estimator", "classifier"];
+        if opts.sim.is_some() {
+            kinds.push("board-sim");
+        }
+        // The plant link runs where the motor's configuration names a broker.
+        let plant_link = shared::config::load_for(&motor.instance, opts.config.as_deref())?
+            .has_key("mqtt", "host");
+        if plant_link {
+            kinds.push("plant-link");
+        }
+        for kind in kinds {
             if let Some(holder) = InstanceLock::holder(&motor.instance, kind) {
                 anyhow::bail!(
                     "instance {} is already running: {holder} holds {}; stop it first",
@@ -193,6 +201,7 @@ impl Instance {
         members.push(Member::new(Proc::prepare_typed(bins, &a, Stdout::Null, log("classifier"))));
         let a = EstimatorArgs { common: common.clone(), ..EstimatorArgs::default() };
         members.push(Member::new(Proc::prepare_typed(bins, &a, Stdout::Null, log("estimator"))));
+        let common_link = common.clone();
         let a = AcquisitionArgs {
             common,
             port: Some(motor.port.clone()),
@@ -201,6 +210,15 @@ impl Instance {
         };
         let p = Proc::prepare_typed(bins, &a, Stdout::Null, log("acquisition"));
         members.push(Member::new(p).needs(&motor.port));
+        if plant_link {
+            let a = PlantLinkArgs { common: common_link };
+            members.push(Member::new(Proc::prepare_typed(
+                bins,
+                &a,
+                Stdout::Null,
+                log("plant-link"),
+            )));
+        }
         let mut sup = Supervisor::new(members);
         let mut events = Vec::new();
         let started = sup.start(monotonic_ns(), Path::exists, &mut events);
@@ -226,6 +244,12 @@ pub fn run(opts: &FleetOptions) -> anyhow::Result<Vec<MotorResult>> {
     let mut needed = vec!["acquisition", "estimator", "classifier"];
     if opts.sim.is_some() {
         needed.push("board-sim");
+    }
+    for m in &opts.motors {
+        if shared::config::load_for(&m.instance, opts.config.as_deref())?.has_key("mqtt", "host") {
+            needed.push("plant-link");
+            break;
+        }
     }
     let bins = match &opts.bin_dir {
         Some(d) => d.clone(),

@@ -31,6 +31,9 @@ pub fn binaries_dir(needed: &[&str]) -> anyhow::Result<PathBuf> {
             "-p",
             "classifier",
         ]);
+        if needed.contains(&"plant-link") {
+            cmd.args(["-p", "plant-link"]);
+        }
         if dir.ends_with("release") {
             cmd.arg("--release");
         }

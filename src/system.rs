@@ -27,7 +27,9 @@ use shared::{
     StorageConfig, Topic, Truth, monotonic_ns, shutdown,
 };
 
-use shared::args::{self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, EstimatorArgs};
+use shared::args::{
+    self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, EstimatorArgs, PlantLinkArgs,
+};
 
 use crate::latency::{E2E, Latency, stage_ns};
 use crate::procs::{LogSpec, Proc, Stdout, binaries_dir, usage};
@@ -512,6 +514,12 @@ impl<'a> Run<'a> {
         if sim {
             kinds.push("board-sim");
         }
+        // The plant link runs where the instance's configuration names a broker.
+        let plant_link = shared::config::load_for(&opts.instance, opts.config.as_deref())?
+            .has_key("mqtt", "host");
+        if plant_link {
+            kinds.push("plant-link");
+        }
         check_not_running(&opts.instance, &kinds)?;
         std::fs::create_dir_all(&opts.state_dir)?;
         let dir = &opts.state_dir;
@@ -575,6 +583,7 @@ impl<'a> Run<'a> {
         let a = EstimatorArgs { common: common.clone(), ..EstimatorArgs::default() };
         let p = Proc::prepare_typed(&bins, &a, Stdout::Null, log("estimator"));
         members.push(Member::new(p).on_exit(on_exit));
+        let common_link = common.clone();
         let a = AcquisitionArgs {
             common,
             port: Some(port.clone()),
@@ -591,6 +600,11 @@ impl<'a> Run<'a> {
         };
         let p = Proc::prepare_typed(&bins, &a, Stdout::Null, log("acquisition"));
         members.push(Member::new(p).on_exit(on_exit).needs(port));
+        if plant_link {
+            let a = PlantLinkArgs { common: common_link };
+            let p = Proc::prepare_typed(&bins, &a, Stdout::Null, log("plant-link"));
+            members.push(Member::new(p).on_exit(on_exit));
+        }
         let mut sup = Supervisor::new(members);
         let mut events = Vec::new();
         let start_ns = monotonic_ns();

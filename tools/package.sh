@@ -41,7 +41,7 @@ fi
 if ((build)); then
     cargo build --release --workspace --bins
 fi
-for b in fdi acquisition estimator classifier board-sim; do
+for b in fdi acquisition estimator classifier board-sim plant-link; do
     if [[ ! -x "target/release/$b" ]]; then
         echo "package.sh: target/release/$b is missing; run without --no-build" >&2
         exit 1

@@ -364,3 +364,50 @@ mod tests {
         assert_eq!(parse::<ClassifierArgs>(&[]), ClassifierArgs::default());
     }
 }
+
+/// `plant-link`: the instance's diagnoses to the plant over MQTT (its
+/// `[mqtt]` table says where; nothing secret is ever on the command line).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Args)]
+pub struct PlantLinkArgs {
+    /// The flags of every process (`--lossless` changes nothing here: the
+    /// plant link only subscribes).
+    #[command(flatten)]
+    pub common: Common,
+}
+
+impl ProcessArgs for PlantLinkArgs {
+    const BINARY: &'static str = "plant-link";
+
+    fn to_args(&self) -> Vec<OsString> {
+        let mut l = Line::default();
+        l.common(&self.common);
+        l.0
+    }
+}
+
+#[cfg(test)]
+mod plant_link_tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        inner: PlantLinkArgs,
+    }
+
+    #[test]
+    fn plant_link_parses_back_what_was_built() {
+        let a = PlantLinkArgs {
+            common: Common {
+                instance: "pump-1".into(),
+                config: Some("/etc/fdi/plant.toml".into()),
+                state_dir: Some("/var/lib/fdi/pump-1".into()),
+                lossless: false,
+            },
+        };
+        let argv = std::iter::once(OsString::from("plant-link")).chain(a.to_args());
+        assert_eq!(Cli::try_parse_from(argv).unwrap().inner, a);
+        assert!(PlantLinkArgs::default().to_args().is_empty());
+    }
+}

@@ -25,7 +25,7 @@ use serde::de::DeserializeOwned;
 
 /// Top-level tables a config file may hold.
 pub const TABLES: &[&str] =
-    &["link", "scaling", "motor", "estimator", "classifier", "board_sim", "storage"];
+    &["link", "scaling", "motor", "estimator", "classifier", "board_sim", "storage", "mqtt"];
 
 /// A config file that cannot be used, with what to fix.
 #[derive(Debug, thiserror::Error)]
@@ -263,6 +263,12 @@ impl ConfigFile {
             None => Ok(T::default()),
             Some(v) => v.clone().try_into().map_err(|e| invalid(&self.last_path(), e)),
         }
+    }
+
+    /// Whether a file sets `key` in table `name`: the launcher starts
+    /// plant-link for an instance only where `[mqtt] host` is set.
+    pub fn has_key(&self, name: &str, key: &str) -> bool {
+        self.root.get(name).and_then(|t| t.get(key)).is_some()
     }
 }
 

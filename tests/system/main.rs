@@ -9,5 +9,6 @@ mod install;
 mod package;
 mod pipeline;
 mod plant;
+mod plant_link;
 mod resilience;
 mod unattended;

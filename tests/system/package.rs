@@ -97,6 +97,7 @@ const FILES: &[(&str, &str, Option<&str>)] = &[
     ("./usr/bin/estimator", "-rwxr-xr-x", None),
     ("./usr/bin/classifier", "-rwxr-xr-x", None),
     ("./usr/bin/board-sim", "-rwxr-xr-x", None),
+    ("./usr/bin/plant-link", "-rwxr-xr-x", None),
     (
         "./lib/systemd/system/fdi-acquisition@.service",
         "-rw-r--r--",
@@ -111,6 +112,11 @@ const FILES: &[(&str, &str, Option<&str>)] = &[
         "./lib/systemd/system/fdi-classifier@.service",
         "-rw-r--r--",
         Some("packaging/systemd/fdi-classifier@.service"),
+    ),
+    (
+        "./lib/systemd/system/fdi-plant-link@.service",
+        "-rw-r--r--",
+        Some("packaging/systemd/fdi-plant-link@.service"),
     ),
     ("./lib/systemd/system/fdi@.target", "-rw-r--r--", Some("packaging/systemd/fdi@.target")),
     (
@@ -314,6 +320,7 @@ fn deb_installs_without_systemd_verifies_and_purges() {
         "fdi-acquisition@t0.service",
         "fdi-estimator@t0.service",
         "fdi-classifier@t0.service",
+        "fdi-plant-link@t0.service",
         "fdi@t0.target",
     ] {
         let out = output(
@@ -445,6 +452,7 @@ const SCHEMA: &[(&str, Option<(&str, &str)>)] = &[
     ("classifier", Some(("classifier/src/config.rs", "ClassifierConfig"))),
     ("classifier.realtime", Some(("shared/src/realtime.rs", "Realtime"))),
     ("storage", Some(("shared/src/storage.rs", "StorageConfig"))),
+    ("mqtt", Some(("plant-link/src/config.rs", "MqttTable"))),
     ("board_sim", None),
 ];
 
