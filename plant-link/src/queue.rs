@@ -84,6 +84,17 @@ pub struct EventQueue {
     skipped_lines: u64,
 }
 
+/// The largest `seq` (or `done`) a queue line may carry: the largest
+/// integer a JSON reader anywhere reads exactly (2^53). A larger one is a
+/// damaged line, skipped as not understood (the fuzzer's find: a `seq`
+/// of 2^64 − 1 overflowed `next_seq`). At 1000 events a second it is
+/// reached after 285 000 years.
+pub const SEQ_MAX: u64 = 1 << 53;
+
+fn seq_field(v: &serde_json::Value, key: &str) -> Option<u64> {
+    v.get(key).and_then(serde_json::Value::as_u64).filter(|&s| s <= SEQ_MAX)
+}
+
 fn parse_line(line: &str) -> Option<serde_json::Value> {
     serde_json::from_str::<serde_json::Value>(line).ok().filter(serde_json::Value::is_object)
 }
@@ -124,13 +135,13 @@ impl EventQueue {
                 q.skipped_lines += 1;
                 continue;
             };
-            if let Some(done) = v.get("done").and_then(serde_json::Value::as_u64) {
+            if let Some(done) = seq_field(&v, "done") {
                 q.done = q.done.max(done);
                 if let Some(last) = v.get("last").filter(|l| l.is_object()) {
                     q.last = Some(last.to_string());
                 }
                 max_seq = max_seq.max(done);
-            } else if let Some(seq) = v.get("seq").and_then(serde_json::Value::as_u64) {
+            } else if let Some(seq) = seq_field(&v, "seq") {
                 if seq > max_seq {
                     max_seq = seq;
                     q.last = Some(line.to_owned());
@@ -351,6 +362,17 @@ mod tests {
         assert_eq!(sut.next_seq(), 6);
         assert_eq!(sut.from_seq(4).map(|e| e.seq).collect::<Vec<_>>(), [4, 5]);
         assert_eq!(sut.from_seq(3).next().unwrap().payload, ev(3));
+    }
+
+    #[test]
+    fn a_seq_past_what_json_reads_exactly_is_a_damaged_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(FILE_NAME);
+        let text = format!("{}\n{{\"seq\":{}}}\n{{\"done\":{}}}\n", ev(1), u64::MAX, SEQ_MAX + 1);
+        std::fs::write(&path, text).unwrap();
+        let mut sut = EventQueue::open(&path, 100).unwrap();
+        assert_eq!((seqs(&sut), sut.next_seq(), sut.skipped_lines()), (vec![1], 2, 2));
+        assert_eq!(push(&mut sut).seq, 2);
     }
 
     #[test]
