@@ -6,10 +6,18 @@
 //! what waits is in strictly increasing `seq` order, within the bound, and
 //! below `next_seq`; the file it leaves opens again to the same queue; and
 //! one more event can always be pushed.
+//!
+//! The queue module is compiled here from plant-link's own source file
+//! (it needs only std, serde_json and thiserror): the plant-link crate
+//! would bring its network stack (tokio, rustls, ring) into the fuzz build.
 #![no_main]
 
+#[allow(dead_code, missing_docs)]
+#[path = "../../plant-link/src/queue.rs"]
+mod queue;
+
 use libfuzzer_sys::fuzz_target;
-use plant_link::EventQueue;
+use queue::EventQueue;
 
 const MAX: usize = 8;
 

@@ -48,9 +48,12 @@ impl Broker {
     }
 
     fn up(&mut self) {
+        // Its stderr (a warning about running as root, start-up errors)
+        // to a file beside its log.
+        let stderr = std::fs::File::create(self.conf.with_extension("stderr")).unwrap();
         let mut cmd = Command::new("mosquitto");
-        cmd.arg("-c").arg(&self.conf).stdout(Stdio::null());
-        self.proc = Some(Proc::spawn("mosquitto", cmd));
+        cmd.arg("-c").arg(&self.conf).stdin(Stdio::null()).stdout(Stdio::null()).stderr(stderr);
+        self.proc = Some(Proc::spawn_as_is("mosquitto", cmd));
         let port = self.port;
         until("the broker listening", Duration::from_secs(20), Duration::from_millis(50), || {
             std::net::TcpStream::connect(("127.0.0.1", port)).ok()
