@@ -380,8 +380,14 @@ impl Observer {
             self.diagnoses += 1;
             self.last_diagnosis = Some(d);
             self.last_seq = Some(d.seq);
-            w.segments.push(&r);
-            w.plot.push(&r);
+            // A frame without a truth (altered on the line past every check
+            // of the protocol) has neither a true class nor a motor time:
+            // it goes into timeline.csv (true class −1) and the count of
+            // such frames, not into the timeline against the faults.
+            if truth.is_some() {
+                w.segments.push(&r);
+                w.plot.push(&r);
+            }
             if let Some(t) = &mut w.timeline {
                 writeln!(
                     t,

@@ -152,6 +152,12 @@ ber = 1e-3
         unmatched.len() <= 3,
         "frames that were never sent reached the estimator: {unmatched:?}"
     );
+    // The summary's timeline against the faults holds joined frames only:
+    // no segment of an unknown true class (their motor time is not known).
+    assert!(
+        !summary.lines().any(|l| l.trim_start().starts_with("unknown |")),
+        "a segment without a truth in the summary:\n{summary}"
+    );
     // The diagnosis is that of paper-1 (motor time of unmatched rows is not known).
     let joined: Vec<Row> = rows.iter().copied().filter(|r| r.truth >= 0).collect();
     check_paper_1_outcome(&joined, &summary);
