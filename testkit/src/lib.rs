@@ -39,6 +39,15 @@ impl TempDir {
         Self(p)
     }
 
+    /// A fresh directory in memory (`/dev/shm`): for a test that writes
+    /// gigabytes of logs through a small disk budget, so that how fast it
+    /// runs does not depend on the machine's disk.
+    pub fn in_memory(tag: &str) -> Self {
+        let p = Path::new("/dev/shm").join(format!("fdi-test-{}", unique(tag)));
+        std::fs::create_dir_all(&p).expect("temp dir in /dev/shm");
+        Self(p)
+    }
+
     /// The directory.
     pub fn path(&self) -> &Path {
         &self.0

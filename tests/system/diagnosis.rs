@@ -26,7 +26,11 @@ struct BenchRow {
 
 /// Runs `fdi bench diagnosis` with `args`; returns its table and rows.
 fn bench(tag: &str, args: &[&str]) -> (String, Vec<BenchRow>) {
-    let dir = TempDir::new(tag);
+    bench_in(TempDir::new(tag), args)
+}
+
+/// As [`bench`], in `dir`.
+fn bench_in(dir: TempDir, args: &[&str]) -> (String, Vec<BenchRow>) {
     let mut cmd = Command::new(bin("fdi"));
     cmd.env_remove("CARGO").args(["bench", "diagnosis"]).args(args).arg("--out").arg(dir.path());
     let out = stdout_of_success("fdi bench diagnosis", cmd);
@@ -91,9 +95,27 @@ fn every_transition_ends_on_the_right_class_with_no_wrong_class_on_the_way() {
 #[test]
 fn a_day_of_fault_free_running_raises_no_false_alarm() {
     let _w = watchdog("a_day_fault_free", Duration::from_secs(1500));
-    let (table, rows) = bench(
-        "diag-day",
-        &["--no-transitions", "--hours", "24", "--model", "default", "--model", "paper"],
+    // 4.3 million diagnoses and frames per model, logged: in memory under a
+    // 64 MiB budget per run (rotated, the oldest removed), so that the
+    // machine's disk does not set the pace (on a throttled disk it took
+    // 14 min instead of 1).
+    let dir = TempDir::in_memory("diag-day");
+    let cfg = dir.join("storage.toml");
+    std::fs::write(&cfg, "[storage]\nmax_bytes = 67108864\nfile_bytes = 8388608\n").unwrap();
+    let cfg = cfg.display().to_string();
+    let (table, rows) = bench_in(
+        dir,
+        &[
+            "--no-transitions",
+            "--hours",
+            "24",
+            "--model",
+            "default",
+            "--model",
+            "paper",
+            "--config",
+            &cfg,
+        ],
     );
     eprintln!("{table}");
     assert_eq!(rows.len(), 2, "{table}");
