@@ -323,6 +323,15 @@ impl Observer {
                 0
             }
         };
+        self.take_stats()?;
+        while let Some(l) = self.link.receive()? {
+            self.last_link = Some(*l);
+        }
+        Ok(n)
+    }
+
+    /// The classifier's summaries: on a real port, where the counts come from.
+    fn take_stats(&mut self) -> anyhow::Result<()> {
         while let Some(s) = self.stats.receive()? {
             let s = *s;
             if self.sim.is_none() {
@@ -331,10 +340,7 @@ impl Observer {
             }
             self.last_stats = Some(s);
         }
-        while let Some(l) = self.link.receive()? {
-            self.last_link = Some(*l);
-        }
-        Ok(n)
+        Ok(())
     }
 
     /// Truth first, then frames, then diagnoses (the order they were made in).
@@ -685,13 +691,7 @@ impl<'a> Run<'a> {
             }
         }
         let _ = self.obs.take_sim();
-        while let Ok(Some(s)) = self.obs.stats.receive() {
-            self.obs.last_stats = Some(*s);
-            if !sim {
-                self.obs.diagnoses = s.diagnoses;
-                self.obs.last_state = Some(s.state());
-            }
-        }
+        let _ = self.obs.take_stats();
         let budget_ns = u64::from(opts.period_ms) * 1_000_000;
         let (segs, plot, counts) = match &mut self.obs.sim {
             Some(w) => {

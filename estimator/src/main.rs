@@ -105,21 +105,7 @@ fn one_line(s: &str) -> String {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) => {
-            use clap::error::ErrorKind;
-            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
-                let _ = e.print();
-                return ExitCode::SUCCESS;
-            }
-            let text = e.render().to_string();
-            let first = text.lines().next().unwrap_or("bad arguments");
-            let first = first.strip_prefix("error: ").unwrap_or(first);
-            eprintln!("estimator: {} (see estimator --help)", one_line(first));
-            return ExitCode::from(2);
-        }
-    };
+    let cli: Cli = shared::args::parse_or_exit("estimator");
     init_logging();
     match real_main(cli) {
         Ok(()) => ExitCode::SUCCESS,

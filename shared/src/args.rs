@@ -184,6 +184,28 @@ impl Default for BoardSimArgs {
     }
 }
 
+/// Parses the command line of `binary` as `C`. `--help` and `--version`
+/// print and exit 0; anything wrong prints one line (`binary: what is
+/// wrong (see binary --help)`) and exits 2.
+pub fn parse_or_exit<C: clap::Parser>(binary: &str) -> C {
+    match C::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                let _ = e.print();
+                std::process::exit(0);
+            }
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("bad arguments");
+            let first = first.strip_prefix("error: ").unwrap_or(first);
+            let first = first.split_whitespace().collect::<Vec<_>>().join(" ");
+            eprintln!("{binary}: {first} (see {binary} --help)");
+            std::process::exit(2);
+        }
+    }
+}
+
 /// A process's command line, built from its typed arguments.
 pub trait ProcessArgs {
     /// The binary's name.
