@@ -132,6 +132,10 @@ const SIM_WAIT: Duration = Duration::from_millis(50);
 /// A simulated scenario whose end never shows stops this long after the last diagnosis.
 const SIM_SILENCE_NS: u64 = 10_000_000_000;
 
+/// After board-sim's last frame, a run whose last frames did not come
+/// through (a noisy line) ends once no diagnosis has come for this long (ns).
+const SIM_DRAINED_NS: u64 = 2_000_000_000;
+
 /// The join of the frames acquisition published with board-sim's truth,
 /// in constant memory: a frame's truth is the next pending truth with the
 /// same bytes (frames lost on the line leave truths nobody matches, and a
@@ -140,10 +144,12 @@ const SIM_SILENCE_NS: u64 = 10_000_000_000;
 struct TruthJoin {
     pending: VecDeque<Truth>,
     /// Per frame seq % RING: (seq, motor time, true class, true sample instant).
-    ring: Vec<Option<(u64, f64, u32, u64)>>,
+    ring: Vec<Option<(u64, f64, u32, u64, f64)>>,
     max_frame_seq: Option<u64>,
     /// The scenario's last frame has come through acquisition.
     last_frame_seen: bool,
+    /// board-sim has sent the scenario's last frame (its truth has come).
+    last_frame_sent: bool,
     last_truth: Option<u64>,
     truths: u64,
     frames: u64,
@@ -157,6 +163,7 @@ impl TruthJoin {
             ring: vec![None; RING],
             max_frame_seq: None,
             last_frame_seen: false,
+            last_frame_sent: false,
             last_truth: None,
             truths: 0,
             frames: 0,
@@ -167,6 +174,9 @@ impl TruthJoin {
     /// Step: a truth from board-sim.
     fn truth(&mut self, t: Truth) {
         self.last_truth = Some(t.seq);
+        if t.seq + 1 == t.total_frames {
+            self.last_frame_sent = true;
+        }
         if self.pending.len() == RING {
             // Truths nobody matched (frames lost on the line).
             self.pending.pop_front();
@@ -187,7 +197,7 @@ impl TruthJoin {
         if t.seq + 1 == t.total_frames {
             self.last_frame_seen = true;
         }
-        self.ring[seq as usize % RING] = Some((seq, t.motor_time_s, t.class, t.sample_ns));
+        self.ring[seq as usize % RING] = Some((seq, t.motor_time_s, t.class, t.sample_ns, t.r_ohm));
         self.seen(seq);
         true
     }
@@ -205,8 +215,8 @@ impl TruthJoin {
     }
 
     /// The truth of frame `seq`: (motor time, true class, true sample instant).
-    fn truth_of(&self, seq: u64) -> Option<(f64, u32, u64)> {
-        self.ring[seq as usize % RING].filter(|e| e.0 == seq).map(|e| (e.1, e.2, e.3))
+    fn truth_of(&self, seq: u64) -> Option<(f64, u32, u64, f64)> {
+        self.ring[seq as usize % RING].filter(|e| e.0 == seq).map(|e| (e.1, e.2, e.3, e.4))
     }
 }
 
@@ -276,7 +286,7 @@ impl Observer {
                     let mut w = std::io::BufWriter::new(std::fs::File::create(&p)?);
                     writeln!(
                         w,
-                        "seq,motor_time_s,true_class,reported_class,instant_class,r_ohm,ke_v_per_rpm,e2e_us"
+                        "seq,motor_time_s,true_class,reported_class,instant_class,r_ohm,ke_v_per_rpm,e2e_us,true_r_ohm,state"
                     )?;
                     Some(w)
                 }
@@ -397,7 +407,7 @@ impl Observer {
             if let Some(t) = &mut w.timeline {
                 writeln!(
                     t,
-                    "{},{:.3},{},{},{},{},{},{:.1}",
+                    "{},{:.3},{},{},{},{},{},{:.1},{},{}",
                     r.seq,
                     r.motor_time_s,
                     r.true_class,
@@ -405,7 +415,9 @@ impl Observer {
                     r.instant,
                     r.r_ohm,
                     r.ke_v_per_rpm,
-                    r.e2e_ns as f64 / 1e3
+                    r.e2e_ns as f64 / 1e3,
+                    truth.map_or(f64::NAN, |t| t.3),
+                    d.state().as_str()
                 )?;
             }
         }
@@ -473,6 +485,8 @@ struct Progress<'a> {
     start_ns: u64,
     /// A truth has come from board-sim (a simulated run has begun).
     sim_running: bool,
+    /// board-sim has sent the scenario's last frame.
+    sim_sent_all: bool,
     last_diagnosis_ns: u64,
     shutdown: bool,
     scenario_done: bool,
@@ -486,6 +500,11 @@ fn end_of(p: &Progress<'_>, duration_s: Option<f64>) -> Option<End> {
         return Some(End::Requested);
     }
     if p.scenario_done {
+        return Some(End::ScenarioDone);
+    }
+    // the last frames were lost or altered on the line: done once the
+    // pipeline has drained what did come through
+    if p.sim_sent_all && p.now_ns.saturating_sub(p.last_diagnosis_ns) > SIM_DRAINED_NS {
         return Some(End::ScenarioDone);
     }
     if let Some(f) = p.failure {
@@ -652,6 +671,7 @@ impl<'a> Run<'a> {
             now_ns: now,
             start_ns: self.start_ns,
             sim_running: self.obs.sim.as_ref().is_some_and(|w| w.join.last_truth.is_some()),
+            sim_sent_all: self.obs.sim.as_ref().is_some_and(|w| w.join.last_frame_sent),
             last_diagnosis_ns: self.last_diagnosis_ns,
             shutdown: shutdown::requested(),
             scenario_done: self.obs.scenario_done(),
@@ -774,6 +794,16 @@ impl<'a> Run<'a> {
                 l.reopens
             );
         }
+        if let Some(d) = obs.last_diagnosis.filter(|d| d.gated > 0 || d.ber > 0.0) {
+            let _ = writeln!(
+                summary,
+                "Line: bit-error rate ≈ {:.1e}, so ≈ {:.1e} frames per frame pass the checksum altered{}; {} frames gated out of the estimate",
+                d.ber,
+                d.undetected_rate,
+                if d.state() == DiagnosisState::Degraded { " (degraded at the end)" } else { "" },
+                d.gated
+            );
+        }
         if !restarts.is_empty() {
             let _ = writeln!(summary, "Restarts: {}", restarts.join(", "));
         }
@@ -854,6 +884,7 @@ mod tests {
             motor_time_s: seq as f64 * 0.02,
             class: 2,
             sample_ns: 1000 + seq,
+            r_ohm: 2.0 + seq as f64,
             frame,
             ..Truth::default()
         }
@@ -868,8 +899,8 @@ mod tests {
         // Frame 0 arrived; truth 1's frame was lost on the line; then truth 2's.
         assert!(j.frame(0, &truth(0, 4, 0).frame));
         assert!(j.frame(1, &truth(2, 4, 2).frame));
-        assert_eq!(j.truth_of(0), Some((0.0, 2, 1000)));
-        assert_eq!(j.truth_of(1), Some((0.04, 2, 1002)));
+        assert_eq!(j.truth_of(0), Some((0.0, 2, 1000, 2.0)));
+        assert_eq!(j.truth_of(1), Some((0.04, 2, 1002, 4.0)));
         assert!(!j.last_frame_seen);
         // A frame altered on the line matches no truth.
         assert!(!j.frame(2, &truth(9, 4, 99).frame));
@@ -902,6 +933,7 @@ mod tests {
             now_ns: 100 * S,
             start_ns: 0,
             sim_running: false,
+            sim_sent_all: false,
             last_diagnosis_ns: 99 * S,
             shutdown: false,
             scenario_done: false,
@@ -932,5 +964,14 @@ mod tests {
         );
         let recent = Progress { last_diagnosis_ns: 91 * S, ..sim };
         assert_eq!(end_of(&recent, None), None);
+    }
+
+    #[test]
+    fn a_scenario_whose_last_frame_was_lost_ends_once_drained() {
+        let sent = Progress { sim_running: true, sim_sent_all: true, ..progress() };
+        let draining = Progress { last_diagnosis_ns: 99 * S, ..sent };
+        assert_eq!(end_of(&draining, None), None, "diagnoses still coming");
+        let drained = Progress { last_diagnosis_ns: 97 * S, ..sent };
+        assert_eq!(end_of(&drained, None), Some(End::ScenarioDone));
     }
 }

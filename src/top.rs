@@ -71,13 +71,18 @@ fn class_text(s: &Stats) -> String {
 }
 
 /// The table's header.
-pub const HEADER: [&str; 10] =
-    ["instance", "class", "state", "post", "R [Ω]", "change", "link", "bad", "e2e p99", "age"];
+pub const HEADER: [&str; COLUMNS] = [
+    "instance", "class", "state", "post", "R [Ω]", "change", "link", "bad", "gated", "BER",
+    "e2e p99", "age",
+];
+
+/// Columns of the table.
+pub const COLUMNS: usize = 12;
 
 /// One row's cells.
-fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; 10] {
+fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; COLUMNS] {
     let Some(s) = s else {
-        let mut c: [String; 10] = Default::default();
+        let mut c: [String; COLUMNS] = Default::default();
         c[0] = name.to_owned();
         c[2] = "starting".into();
         return c;
@@ -111,6 +116,8 @@ fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; 10] {
         change,
         link,
         format!("{bad}/{}", l.deadline_misses),
+        s.estimator.gated().to_string(),
+        if l.t_ns == 0 { "-".into() } else { format!("{:.0e}", s.ber) },
         if s.e2e_last.count > 0 {
             format!("{:.2} ms", s.e2e_last.p99_ns as f64 / 1e6)
         } else {
@@ -120,7 +127,7 @@ fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; 10] {
     ]
 }
 
-const WIDTHS: [usize; 10] = [20, 16, 9, 6, 7, 14, 12, 9, 10, 5];
+const WIDTHS: [usize; COLUMNS] = [20, 16, 9, 6, 7, 14, 12, 9, 6, 6, 10, 5];
 
 /// The table as text (`--plain`).
 fn plain_table(f: &Fleet, now_ns: u64) -> String {
@@ -185,7 +192,7 @@ pub fn run(plain: bool, count: Option<u64>) -> anyhow::Result<()> {
         let names = fleet.names();
         selected = selected.min(names.len().saturating_sub(1));
         let now = monotonic_ns();
-        let rows: Vec<[String; 10]> =
+        let rows: Vec<[String; COLUMNS]> =
             fleet.rows.iter().map(|(n, r)| cells(n, r.last.as_ref(), now)).collect();
         screen.draw(&rows, selected)?;
         next += 1_000_000_000;
@@ -210,7 +217,7 @@ pub fn run(plain: bool, count: Option<u64>) -> anyhow::Result<()> {
                 }
                 Some(tui::Key::Other) => continue,
             }
-            let rows: Vec<[String; 10]> =
+            let rows: Vec<[String; COLUMNS]> =
                 fleet.rows.iter().map(|(n, r)| cells(n, r.last.as_ref(), monotonic_ns())).collect();
             screen.draw(&rows, selected)?;
         }
@@ -266,7 +273,7 @@ mod tui {
             Ok(())
         }
 
-        pub fn draw(&mut self, rows: &[[String; 10]], selected: usize) -> std::io::Result<()> {
+        pub fn draw(&mut self, rows: &[[String; COLUMNS]], selected: usize) -> std::io::Result<()> {
             let widths = WIDTHS.map(|w| Constraint::Length(w as u16));
             let body: Vec<TRow> = rows.iter().map(|r| TRow::new(r.clone())).collect();
             let n = rows.len();

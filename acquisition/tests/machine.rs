@@ -329,6 +329,23 @@ fn link_health_is_reported_once_a_second_on_absolute_ticks() {
 }
 
 #[test]
+fn a_lossless_run_reports_the_link_after_every_seconds_worth_of_frames() {
+    let w = World::new(T0);
+    let mut p = params();
+    p.report_every_frames = Some(50);
+    // 300 frames in 0.3 s: a fast run, far quicker than the second's ticks
+    let script = (0..300u64)
+        .map(|k| (T0 + 5 * MS + k * MS, Ev::Bytes(RawFrame::default().encode().to_vec())))
+        .collect();
+    let mut acq = machine(&w, script, never(&w), p);
+    drive(&mut acq, 100_000, |a| a.published() >= 300);
+    let (_, kept) = acq.shutdown();
+    let good: Vec<u64> = kept.health.iter().map(|h| h.frames_good).collect();
+    assert_eq!(&good[..6], &[50, 100, 150, 200, 250, 300], "{good:?}");
+    assert!(kept.health.iter().enumerate().all(|(i, h)| h.seq == i as u64));
+}
+
+#[test]
 fn shutdown_returns_the_token_and_max_frames_stops_at_exactly_n() {
     let w = World::new(T0);
     let mut p = params();

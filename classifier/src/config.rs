@@ -11,6 +11,8 @@
 //! hold_estimates = 50          # consecutive estimates before a class is reported
 //! log = "diagnosis.csv"        # diagnosis log, relative to the config file; <state dir>/diagnosis.csv by default
 //! stale_after_ms = 2000        # no updated estimate for this long: state "stale"
+//! undetected_max = 2e-4        # more frames per frame estimated to pass the checksum altered: state "degraded"; 0: never
+//! line_window_s = 60           # time constant of the line's error rates (s)
 //! screen = "auto"              # auto | tui | plain | off
 //! lossless = false             # publish diagnoses with back-pressure (fast test runs)
 //! chart_span_s = 600           # dashboard chart span \[s\]
@@ -86,6 +88,12 @@ pub struct ClassifierConfig {
     /// No updated estimate for this long (ms) makes the diagnosis `stale`.
     /// By default, 2000.
     pub stale_after_ms: u64,
+    /// Estimated frames per frame that pass every check altered, above
+    /// which the diagnosis is `degraded`; 0 never degrades. By default, 2·10⁻⁴.
+    pub undetected_max: f64,
+    /// Time constant over which the line's error rates are taken (s). By
+    /// default, 60.
+    pub line_window_s: f64,
     /// Screen mode. By default, auto.
     pub screen: ScreenMode,
     /// Publish diagnoses losslessly (back-pressure), for fast runs. By default, false.
@@ -107,6 +115,8 @@ impl Default for ClassifierConfig {
             hold_estimates: DEFAULT_HOLD,
             log: None,
             stale_after_ms: crate::diagnoser::DEFAULT_STALE_AFTER_MS,
+            undetected_max: crate::diagnoser::DEFAULT_UNDETECTED_MAX,
+            line_window_s: 60.0,
             screen: ScreenMode::Auto,
             lossless: false,
             chart_span_s: 600,
@@ -173,6 +183,10 @@ pub struct Settings {
     pub storage: StorageConfig,
     /// Stale time (ms).
     pub stale_after_ms: u64,
+    /// Bound on estimated undetected frames per frame (0: never degraded).
+    pub undetected_max: f64,
+    /// How the line's rates are followed.
+    pub line: shared::line::LineQualitySettings,
     /// Frame period (ms) (`[link] period_ms`): one estimate per period.
     pub period_ms: u64,
     /// How diagnoses are published.
@@ -233,6 +247,20 @@ impl Settings {
                 message: "must be at least 1 ms, e.g. 2000",
             });
         }
+        if !(config.undetected_max >= 0.0 && config.undetected_max < 1.0) {
+            return Err(SettingsError::Value {
+                key: "undetected_max",
+                value: config.undetected_max.to_string(),
+                message: "must be a rate per frame in [0, 1), e.g. 2e-4 (0: never degraded)",
+            });
+        }
+        if !(config.line_window_s >= 1.0 && config.line_window_s.is_finite()) {
+            return Err(SettingsError::Value {
+                key: "line_window_s",
+                value: config.line_window_s.to_string(),
+                message: "must be at least 1 s, e.g. 60",
+            });
+        }
         let hold = overrides.hold.unwrap_or(config.hold_estimates);
         if hold == 0 {
             return Err(SettingsError::Value {
@@ -264,6 +292,12 @@ impl Settings {
             state_dir: state_dir.to_owned(),
             storage: StorageConfig::default(),
             stale_after_ms: config.stale_after_ms,
+            undetected_max: config.undetected_max,
+            line: shared::line::LineQualitySettings {
+                window_frames: config.line_window_s * 1000.0
+                    / f64::from(shared::protocol::DEFAULT_PERIOD_MS),
+                ..Default::default()
+            },
             period_ms: u64::from(shared::protocol::DEFAULT_PERIOD_MS),
             delivery: if overrides.lossless || config.lossless {
                 Delivery::Lossless

@@ -25,8 +25,21 @@
 //! wall-clock time while none come at all ([`Diagnoser::heartbeat`]). A
 //! stale diagnosis names no class; once updates resume, the class reported
 //! before is back at the first estimate that agrees with it.
+//!
+//! The state is `degraded` while the line is too poor to trust
+//! ([`Diagnoser::on_link`]): the link health reports' detected errors give
+//! the bit-error rate, the checksum's escape probability at that rate the
+//! frames altered past every check (`shared::line`), and above
+//! `[classifier] undetected_max` per frame a degraded diagnosis names no
+//! class. It clears when the rate falls below half of that (a hysteresis,
+//! so a line near the bound does not flicker), and the class reported
+//! before comes back as after `stale`. `stale` comes first: a line that
+//! brings no frame is not judged on its errors.
 
-use shared::{CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, MAX_CLASSES};
+use shared::line::{LineQuality, LineQualitySettings};
+use shared::{
+    CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, LinkHealth, MAX_CLASSES,
+};
 
 use crate::bayes::Classification;
 use crate::hysteresis::Hysteresis;
@@ -46,8 +59,22 @@ pub struct Diagnoser {
     stale: bool,
     credible: f64,
     settle_estimates: u64,
+    line: LineQuality,
+    undetected_max: f64,
+    degraded: bool,
     last: Diagnosis,
 }
+
+/// The default bound on undetected frames per frame: 2·10⁻⁴
+/// (`[classifier] undetected_max`).
+///
+/// After a change the estimate rests on the frames since, and the gate,
+/// which tests a frame against the prediction, is weakest while P is
+/// large: an undetected error among the settle time's 500 frames (10 s)
+/// can then name a class. At 2·10⁻⁴ the chance of one among them is under
+/// 10 %. A bit-error rate of 10⁻³ gives 9·10⁻⁵ (the class is reported),
+/// 3·10⁻³ gives 7·10⁻⁴ (degraded).
+pub const DEFAULT_UNDETECTED_MAX: f64 = 2e-4;
 
 /// The default credible posterior: 0.999 (`[classifier] credible_posterior`).
 pub const DEFAULT_CREDIBLE_POSTERIOR: f64 = 0.95;
@@ -83,6 +110,9 @@ impl Diagnoser {
             stale: false,
             credible: DEFAULT_CREDIBLE_POSTERIOR,
             settle_estimates: DEFAULT_SETTLE_MS / u64::from(shared::protocol::DEFAULT_PERIOD_MS),
+            line: LineQuality::default(),
+            undetected_max: DEFAULT_UNDETECTED_MAX,
+            degraded: false,
             last: Diagnosis::default(),
         };
         sut.set_staleness(DEFAULT_STALE_AFTER_MS, u64::from(shared::protocol::DEFAULT_PERIOD_MS));
@@ -115,6 +145,48 @@ impl Diagnoser {
         } else {
             CLASS_NONE
         }
+    }
+
+    /// Degraded while more than `undetected_max` frames per frame are
+    /// estimated to pass the protocol's checks altered (0: never), with the
+    /// line's rates followed over `line`'s window.
+    pub fn with_line(mut self, undetected_max: f64, line: LineQualitySettings) -> Self {
+        self.undetected_max = undetected_max;
+        self.line = LineQuality::new(line);
+        self
+    }
+
+    /// A link health report: updates the line's rates and whether the
+    /// diagnosis is degraded. Returns the new state of that when it
+    /// changed (`Some(true)`: degraded from now on).
+    pub fn on_link(&mut self, h: &LinkHealth) -> Option<bool> {
+        self.line.on_link(h);
+        let u = self.line.undetected_per_frame();
+        let degraded = if self.undetected_max <= 0.0 {
+            false
+        } else if self.degraded {
+            u > 0.5 * self.undetected_max
+        } else {
+            u > self.undetected_max
+        };
+        if degraded == self.degraded {
+            return None;
+        }
+        self.degraded = degraded;
+        if degraded {
+            self.hysteresis.suspend();
+        }
+        Some(degraded)
+    }
+
+    /// The line's rates as the link reports show them.
+    pub fn line(&self) -> &LineQuality {
+        &self.line
+    }
+
+    /// Whether the line is too poor to trust now.
+    pub fn is_degraded(&self) -> bool {
+        self.degraded
     }
 
     /// Stale after `stale_after_ms` without an updated estimate, at one
@@ -156,6 +228,9 @@ impl Diagnoser {
         let (reported, state) = if stale {
             self.enter_stale();
             (CLASS_NONE, DiagnosisState::Stale)
+        } else if self.degraded {
+            self.stale = false;
+            (CLASS_NONE, DiagnosisState::Degraded)
         } else {
             self.stale = false;
             if e.since_change == 0 {
@@ -190,6 +265,9 @@ impl Diagnoser {
             change_level: e.change_level,
             since_change: e.since_change,
             changes: e.counters.changes_detected + e.counters.load_changes_detected,
+            gated: e.counters.gated(),
+            ber: self.line.ber(),
+            undetected_rate: self.line.undetected_per_frame(),
         };
         self.last = d;
         (d, c)
@@ -221,6 +299,8 @@ impl Diagnoser {
             instant_class: CLASS_NONE,
             state: DiagnosisState::Stale as u8,
             n_classes: self.model.n_classes() as u32,
+            ber: self.line.ber(),
+            undetected_rate: self.line.undetected_per_frame(),
             ..self.last
         })
     }
@@ -324,6 +404,61 @@ mod tests {
         assert_eq!((h.state(), h.reported_class, h.seq), (DiagnosisState::Stale, CLASS_NONE, 7));
         let (d, _) = sut.diagnose(&estimate(8, 2.4658), 3_100_000_000);
         assert_eq!((d.state(), d.reported_class), (DiagnosisState::Ok, 2));
+    }
+
+    fn link(t_s: u64, sent: u64, good: u64) -> LinkHealth {
+        LinkHealth {
+            t_ns: t_s * 1_000_000_000,
+            bytes: sent * 11,
+            frames_good: good,
+            connected: 1,
+            ..LinkHealth::default()
+        }
+    }
+
+    #[test]
+    fn a_poor_line_degrades_the_diagnosis_and_its_recovery_brings_the_class_back() {
+        let mut sut = Diagnoser::new(Model::paper(), 10.828, 3);
+        let mut seq = 0;
+        let mut next = |sut: &mut Diagnoser| {
+            seq += 1;
+            let (d, _) = sut.diagnose(&estimate(seq, 2.3264), 1);
+            (d.state(), d.reported_class)
+        };
+        for _ in 0..3 {
+            next(&mut sut);
+        }
+        assert_eq!(next(&mut sut), (DiagnosisState::Ok, 1));
+        // BER 1e-3 (8.4 % of frames fail): tolerated
+        let (mut sent, mut good, mut t) = (0, 0, 0);
+        assert_eq!(sut.on_link(&link(t, sent, good)), None);
+        let mut line = |sut: &mut Diagnoser, fail: u64, secs: u64| {
+            let mut changed = Vec::new();
+            for _ in 0..secs {
+                t += 1;
+                sent += 50;
+                good += 50 - fail;
+                changed.extend(sut.on_link(&link(t, sent, good)));
+            }
+            changed
+        };
+        assert_eq!(line(&mut sut, 4, 300), []);
+        assert_eq!(next(&mut sut), (DiagnosisState::Ok, 1));
+        assert!((sut.line().ber() - 1e-3).abs() < 2e-4, "{}", sut.line().ber());
+        // BER 1e-2 (29 of 50 frames fail): degraded within seconds
+        let changed = line(&mut sut, 29, 10);
+        assert_eq!(changed, [true]);
+        let (d, _) = sut.diagnose(&estimate(100, 2.3264), 1);
+        assert_eq!((d.state(), d.reported_class), (DiagnosisState::Degraded, CLASS_NONE));
+        assert!(d.ber > 1.5e-3 && d.undetected_rate > DEFAULT_UNDETECTED_MAX, "{d:?}");
+        // clean again: clears by itself, and the class is back at once
+        assert_eq!(line(&mut sut, 0, 600), [false]);
+        assert_eq!(next(&mut sut), (DiagnosisState::Ok, 1));
+        // 0 turns it off
+        let mut off = Diagnoser::new(Model::paper(), 10.828, 3).with_line(0.0, Default::default());
+        off.on_link(&link(0, 0, 0));
+        assert_eq!(off.on_link(&link(100, 5000, 100)), None);
+        assert!(!off.is_degraded());
     }
 
     #[test]

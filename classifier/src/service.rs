@@ -182,6 +182,7 @@ impl<O: Outputs> Classifier<O> {
                     settings.settle_ms,
                     settings.period_ms,
                 )
+                .with_line(settings.undetected_max, settings.line)
                 .with_prior(prior),
             class_names: (0..model.n_classes()).map(|i| model.class_name(i).to_owned()).collect(),
             counters: Counters::default(),
@@ -241,6 +242,23 @@ impl<O: Outputs> Classifier<O> {
     /// A link health report, received at `now_ns`.
     pub fn on_link(&mut self, l: &LinkHealth, now_ns: u64) {
         self.link = *l;
+        if let Some(degraded) = self.diagnoser.on_link(l) {
+            let line = self.diagnoser.line();
+            if degraded {
+                warn!(
+                    ber = line.ber(),
+                    undetected_per_frame = line.undetected_per_frame(),
+                    "diagnosis degraded: the line is too poor to trust (an estimated {:.1e} frames per frame pass the checksum altered, above undetected_max); check the RS-485 cabling, shield and termination",
+                    line.undetected_per_frame()
+                );
+            } else {
+                info!(
+                    ber = line.ber(),
+                    undetected_per_frame = line.undetected_per_frame(),
+                    "line recovered: diagnosis no longer degraded"
+                );
+            }
+        }
         if let Some(m) = &self.monitor {
             m.lock().unwrap_or_else(|e| e.into_inner()).record_link(l, now_ns);
         }
@@ -310,6 +328,8 @@ impl<O: Outputs> Classifier<O> {
             e2e_last: self.latency.e2e_interval(),
             e2e_total: self.latency.e2e_total(),
             deadline_misses: self.latency.deadline_misses,
+            ber: self.diagnoser.line().ber(),
+            undetected_rate: self.diagnoser.line().undetected_per_frame(),
             ..Stats::default()
         };
         if let Some(d) = &self.last {

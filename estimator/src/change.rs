@@ -235,17 +235,35 @@ impl ChangeDetector {
         self.neg = (self.neg - z - k).max(0.0);
         let h = self.s.threshold;
         if h > 0.0 && self.pos.max(self.neg) > h {
-            self.alarms += 1;
-            self.since_change = 0;
-            self.pos = 0.0;
-            self.neg = 0.0;
-            self.holdoff = self.s.holdoff_frames;
-            self.innovations.restart_baseline();
-            self.score.restart_baseline();
+            self.declare_change();
             return Verdict { z, level: 1.0, alarm: true };
         }
         self.learn(u, w);
         Verdict { z, level: self.level(), alarm: false }
+    }
+
+    /// The standardised innovation z = (u − m)/s of innovation `e` with
+    /// information `info` against this detector's model, for the gate
+    /// ([`crate::Gate`]); `None` during the warm-up, before the model
+    /// knows the spread. Changes nothing.
+    pub fn standardised(&self, e: f64, info: f64) -> Option<f64> {
+        if self.learned < self.s.warmup_frames || self.innovations.variance() <= 0.0 {
+            return None;
+        }
+        let u = e / (1.0 + info.max(0.0)).sqrt();
+        u.is_finite().then(|| self.innovations.standardise(u))
+    }
+
+    /// A change found outside the CUSUM (a lasting run of frames beyond
+    /// the gate): an alarm as the CUSUM's own.
+    pub fn declare_change(&mut self) {
+        self.alarms += 1;
+        self.since_change = 0;
+        self.pos = 0.0;
+        self.neg = 0.0;
+        self.holdoff = self.s.holdoff_frames;
+        self.innovations.restart_baseline();
+        self.score.restart_baseline();
     }
 
     fn learn(&mut self, u: f64, w: f64) {

@@ -32,6 +32,11 @@
 //! change_holdoff_frames = 50   # no test while the estimate re-converges
 //! load_change_threshold = 18.0 # CUSUM h on the motor current (σ); 0: off
 //! load_memory_frames = 500.0   # memory of the mean current Ī
+//! gate_innovation = 6.0        # hold out a frame whose innovation |z| exceeds this (σ); 0: off
+//! gate_rpm_step = 40.0         # … whose speed moved more than this per frame (rpm); 0: off
+//! gate_pwm_step = 0.2          # … whose duty moved more than this per frame; 0: off
+//! gate_ib_step = 1.5           # … whose bridge current moved more than this per frame (A); 0: off
+//! gate_run_frames = 3          # this many gated frames in a row are a change, not outliers
 //!
 //! [estimator.realtime]
 //! # cpu = 1
@@ -47,6 +52,7 @@ use serde::{Deserialize, Serialize};
 use shared::{ConfigError, ConfigFile, Realtime};
 
 use crate::change::DetectorSettings;
+use crate::gate::GateSettings;
 use crate::model::{ModelSettings, SettingsError};
 use crate::rls::RlsSettings;
 use crate::thermal::ThermalSettings;
@@ -129,6 +135,16 @@ pub struct EstimatorConfig {
     pub load_change_threshold: f64,
     /// Memory of the mean current Ī (frames). By default, 500.
     pub load_memory_frames: f64,
+    /// The innovation gate (σ); 0 turns it off. By default, 6.
+    pub gate_innovation: f64,
+    /// Largest speed step per frame (rpm); 0 turns it off. By default, 40.
+    pub gate_rpm_step: f64,
+    /// Largest duty step per frame; 0 turns it off. By default, 0.2.
+    pub gate_pwm_step: f64,
+    /// Largest bridge-current step per frame (A); 0 turns it off. By default, 1.5.
+    pub gate_ib_step: f64,
+    /// Gated frames in a row that make a change. By default, 3.
+    pub gate_run_frames: u32,
     /// `[estimator.realtime]`. By default, nothing asked.
     pub realtime: Realtime,
 }
@@ -155,6 +171,11 @@ impl Default for EstimatorConfig {
             change_holdoff_frames: DetectorSettings::default().holdoff_frames,
             load_change_threshold: DetectorSettings::default().threshold,
             load_memory_frames: ModelSettings::default().load_memory_frames,
+            gate_innovation: GateSettings::default().innovation,
+            gate_rpm_step: GateSettings::default().rpm_step,
+            gate_pwm_step: GateSettings::default().pwm_step,
+            gate_ib_step: GateSettings::default().ib_step,
+            gate_run_frames: GateSettings::default().run_frames,
             realtime: Realtime::default(),
         }
     }
@@ -218,6 +239,13 @@ impl Config {
             change,
             load_change: DetectorSettings { threshold: e.load_change_threshold, ..change },
             load_memory_frames: e.load_memory_frames,
+            gate: GateSettings {
+                innovation: e.gate_innovation,
+                rpm_step: e.gate_rpm_step,
+                pwm_step: e.gate_pwm_step,
+                ib_step: e.gate_ib_step,
+                run_frames: e.gate_run_frames,
+            },
             ke_nominal_v_per_rpm: m.ke_nominal_v_per_rpm,
         }
     }

@@ -18,6 +18,9 @@
 //!   deadline per period) around a [`Session`], whose steps (frame,
 //!   deadline, tick, reset, shutdown) tests drive in-process;
 //!   [`replay_files`]: the same estimator over a CSV recording.
+//! - [`Gate`]: which frames may update the estimate (plausibility and the
+//!   innovation against the change detector's model), the guard against
+//!   corruptions the frame's checksum cannot see.
 //! - [`Config`]: the `[estimator]` and `[motor]` tables of the config file.
 //!
 //! Log levels (tracing, to stderr): error = fatal or data lost, warn =
@@ -30,6 +33,7 @@
 mod change;
 mod checkpoint;
 mod config;
+mod gate;
 mod model;
 mod replay;
 mod rls;
@@ -43,6 +47,7 @@ pub use checkpoint::{
     temporary_path, write_atomic,
 };
 pub use config::{Config, EstimatorConfig, MotorConfig, Timing};
+pub use gate::{Gate, GateSettings};
 pub use model::{ModelSettings, MotorEstimator, Observation, SettingsError};
 pub use replay::{INPUT_HEADER, OUTPUT_HEADER, ReplayError, ReplaySummary, replay, replay_files};
 pub use rls::{

@@ -24,10 +24,11 @@
 //! second), then goes on with the long memory (λ) and the paper's precision.
 
 use nalgebra::{Vector1, Vector2};
-use shared::{Estimate, EstimatorCounters, Frame};
+use shared::{Estimate, EstimatorCounters, Frame, gate};
 
 use crate::change::{ChangeDetector, DetectorSettings};
 use crate::checkpoint::Checkpoint;
+use crate::gate::{Gate, GateSettings, Verdict};
 use crate::rls::{Outcome, Rls, RlsSettings, RlsSettingsError, RlsStateError};
 use crate::thermal::{ThermalModel, ThermalSettings};
 
@@ -68,6 +69,9 @@ pub struct ModelSettings {
     /// Memory of the mean current Ī (frames): λ = 1 − 1/this. By default,
     /// 500 (10 s).
     pub load_memory_frames: f64,
+    /// Which frames may update the estimate. By default,
+    /// [`GateSettings::default`].
+    pub gate: GateSettings,
     /// The motor's K_E (V/rpm) that the normalised features refer to
     /// (R̂ · K_E,nominal / K̂_E). By default, 0.0295 (board-sim's paper motor).
     pub ke_nominal_v_per_rpm: f64,
@@ -83,6 +87,7 @@ impl Default for ModelSettings {
             change: DetectorSettings::default(),
             load_change: DetectorSettings::default(),
             load_memory_frames: 500.0,
+            gate: GateSettings::default(),
             ke_nominal_v_per_rpm: 0.0295,
         }
     }
@@ -124,6 +129,7 @@ impl ModelSettings {
             t.check().map_err(SettingsError::Other)?;
         }
         self.change.check("change_").map_err(SettingsError::Other)?;
+        self.gate.check().map_err(SettingsError::Other)?;
         self.load_change.check("load_change_").map_err(SettingsError::Other)?;
         if !(self.ke_nominal_v_per_rpm > 0.0 && self.ke_nominal_v_per_rpm.is_finite()) {
             return Err(SettingsError::Other(format!(
@@ -172,6 +178,9 @@ pub struct MotorEstimator {
     thermal_start: ThermalStart,
     electrical_change: ChangeDetector,
     load_change: ChangeDetector,
+    gate: Gate,
+    /// ī of the last frame taken (the gated frames' heat).
+    last_ibar: f64,
     counters: EstimatorCounters,
     next_seq: Option<u64>,
     generation: u64,
@@ -193,6 +202,8 @@ impl MotorEstimator {
             thermal_start: ThermalStart::Starting { i2_sum: 0.0, n: 0 },
             electrical_change: ChangeDetector::new(model.change),
             load_change: ChangeDetector::new(model.load_change),
+            gate: Gate::new(model.gate),
+            last_ibar: 0.0,
             model,
             counters: EstimatorCounters::default(),
             next_seq: None,
@@ -261,6 +272,40 @@ impl MotorEstimator {
             let ibar = obs.ib_a / obs.pwm;
             let phi = Vector2::new(ibar, obs.rpm);
             let y = obs.pwm * self.model.v_supply - self.coil_hot() * ibar;
+            // The gate (crate::gate): plausibility against the frames
+            // before, then the innovation against the electrical
+            // detector's model of it.
+            let (e, info) = self.rls.innovation(&phi, y);
+            // A current at the sensor's floor is censored (see below): the
+            // detector's model does not cover it, and it is not tested.
+            let verdict = match self.gate.plausibility(&obs) {
+                Verdict::Pass if obs.ib_a > 0.0 => {
+                    self.gate.innovation(self.electrical_change.standardised(e, info))
+                }
+                other => other,
+            };
+            if let Verdict::Hold(reason) = verdict {
+                match reason {
+                    gate::IMPLAUSIBLE => self.counters.gated_implausible += 1,
+                    _ => self.counters.gated_innovation += 1,
+                }
+                estimate.gate = reason;
+                estimate.prediction_error_v = e;
+                estimate.excitation = self.rls.excitation();
+                // the winding heats on with the current of the last frame taken
+                self.step_thermal(self.last_ibar, periods);
+                self.fill(&mut estimate);
+                return estimate;
+            }
+            self.gate.accept(&obs);
+            self.last_ibar = ibar;
+            if verdict == Verdict::Change(gate::INNOVATION) {
+                // frames beyond the gate for run_frames in a row: the motor
+                // changed; the estimate starts over from this frame on
+                self.rls.reset_covariance();
+                self.electrical_change.declare_change();
+                self.counters.changes_detected += 1;
+            }
             let report = self.rls.update(&phi, y);
             estimate.prediction_error_v = report.prediction_error;
             estimate.excitation = report.excitation;

@@ -22,7 +22,7 @@ pub const INPUT_HEADER: &str = shared::messages::FRAMES_CSV_HEADER;
 /// The header replay writes: θ̂, the diagonal of P, the a-priori prediction
 /// error (V), the excitation measure and whether the row updated θ̂.
 pub const OUTPUT_HEADER: &str = "seq,r_ohm,ke_v_per_rpm,p_rr,p_kk,prediction_error_v,excitation,updated,\
-r20_ohm,r20_norm_ohm,i_mean_a,winding_c,r_var,r20_var,r20_norm_var,ke_var,i_mean_var,since_change,changes";
+r20_ohm,r20_norm_ohm,i_mean_a,winding_c,r_var,r20_var,r20_norm_var,ke_var,i_mean_var,since_change,changes,gate";
 
 /// A replay that cannot go on; each names the file and, for bad data, the
 /// line (1 = header) and column (1-based).
@@ -287,6 +287,7 @@ pub fn replay<R: Read, W: Write>(
         }
         let changes = e.counters.changes_detected + e.counters.load_changes_detected;
         row.push_field(ints.format(changes).as_bytes());
+        row.push_field(ints.format(e.gate).as_bytes());
         out.write_byte_record(&row).map_err(write_err)?;
         rows_done += 1;
     }

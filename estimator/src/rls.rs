@@ -443,6 +443,13 @@ impl<const N: usize> Rls<N> {
         RlsBuilder::new()
     }
 
+    /// What [`Rls::update`] would see of a sample, changing nothing: the
+    /// a-priori prediction error e = y − φᵀθ̂ and the information φᵀPφ
+    /// (Var e = σ²(1 + φᵀPφ)). For a gate that decides before the update.
+    pub fn innovation(&self, phi: &SVector<f64, N>, y: f64) -> (f64, f64) {
+        (y - phi.dot(&self.theta), phi.dot(&(self.p * phi)))
+    }
+
     /// One sample: regressor φ(t), output y(t). Allocates nothing.
     pub fn update(&mut self, phi: &SVector<f64, N>, y: f64) -> UpdateReport {
         let prediction_error = y - phi.dot(&self.theta);

@@ -35,7 +35,7 @@ impl Reported {
 
 /// The link's health as the state shows it (from acquisition's last
 /// `LinkHealth`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LinkView {
     /// The port is open and frames arrive; false too when no report came
     /// for [`crate::report::LINK_STALE`].
@@ -50,11 +50,20 @@ pub struct LinkView {
     pub deadline_misses: u64,
     /// Times the port was reopened.
     pub reopens: u64,
+    /// Frames the estimator held out of the estimate (they passed the
+    /// protocol's checks but not the gate), from the last diagnosis.
+    pub frames_gated: u64,
+    /// The line's bit-error rate as its detected errors show it.
+    pub ber: f64,
+    /// Estimated frames per frame that pass every check altered; above
+    /// the classifier's `undetected_max` the state is `degraded`.
+    pub undetected_per_frame: f64,
 }
 
 impl LinkView {
-    /// The view of `h`; `fresh`: reported recently enough to be believed.
-    pub fn of(h: &LinkHealth, fresh: bool) -> Self {
+    /// The view of `h`, with the gate's count and the line's rates of
+    /// diagnosis `d`; `fresh`: reported recently enough to be believed.
+    pub fn of(h: &LinkHealth, d: &Diagnosis, fresh: bool) -> Self {
         Self {
             connected: fresh && h.connected != 0,
             frames_good: h.frames_good,
@@ -62,6 +71,9 @@ impl LinkView {
             bytes_dropped: h.bad_sot,
             deadline_misses: h.deadline_misses,
             reopens: h.reopens,
+            frames_gated: d.gated,
+            ber: d.ber,
+            undetected_per_frame: d.undetected_rate,
         }
     }
 }
@@ -237,6 +249,7 @@ mod tests {
                     bad_eot: 1,
                     ..LinkHealth::default()
                 },
+                &Diagnosis { gated: 4, ber: 1e-3, undetected_rate: 9e-5, ..Diagnosis::default() },
                 true,
             )),
             motor_time_s: Some(1.5),
@@ -266,15 +279,20 @@ mod tests {
         assert_eq!(
             keys(&v["link"]),
             [
+                "ber",
                 "bytes_dropped",
                 "connected",
                 "deadline_misses",
                 "frames_bad",
+                "frames_gated",
                 "frames_good",
-                "reopens"
+                "reopens",
+                "undetected_per_frame"
             ]
         );
         assert_eq!(v["link"]["frames_bad"], 3);
+        assert_eq!(v["link"]["frames_gated"], 4);
+        assert_eq!(v["link"]["ber"], 1e-3);
         assert_eq!(v["link"]["connected"], true);
     }
 

@@ -176,7 +176,10 @@ impl Reporter {
             posteriors,
             r_ohm,
             ke_v_per_rpm,
-            link: self.link.map(|(h, at)| LinkView::of(&h, now_ns.saturating_sub(at) < LINK_STALE)),
+            link: self.link.map(|(h, at)| {
+                let d = self.latest.map(|(d, _)| d).unwrap_or_default();
+                LinkView::of(&h, &d, now_ns.saturating_sub(at) < LINK_STALE)
+            }),
             motor_time_s,
             time: wall,
         }

@@ -29,6 +29,7 @@ pub mod config;
 pub mod hlog;
 pub mod ipc;
 pub mod latency;
+pub mod line;
 pub mod lock;
 pub mod logging;
 pub mod messages;
@@ -47,7 +48,7 @@ pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, servic
 pub use lock::{InstanceLock, LockError};
 pub use messages::{
     CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Frame,
-    LatencySummary, LinkHealth, MAX_CLASSES, RawCodes, Stamps, Stats, Truth, link_fault,
+    LatencySummary, LinkHealth, MAX_CLASSES, RawCodes, Stamps, Stats, Truth, gate, link_fault,
 };
 pub use protocol::{
     BAUD, COMMAND_LEN, Command, CommandDecodeError, CommandKind, DecodeStats, FRAME_LEN,

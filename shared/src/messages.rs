@@ -104,7 +104,7 @@ pub struct Frame {
 /// The estimator's counters, cumulative since it started.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("fdi::v2::EstimatorCounters")]
+#[type_name("fdi::v3::EstimatorCounters")]
 pub struct EstimatorCounters {
     /// Frames received.
     pub frames: u64,
@@ -126,6 +126,33 @@ pub struct EstimatorCounters {
     pub changes_detected: u64,
     /// Abrupt changes detected on the motor current (load) channel.
     pub load_changes_detected: u64,
+    /// Frames gated out because they jump further from the frames before
+    /// than the motor and drive allow ([`gate::IMPLAUSIBLE`]).
+    pub gated_implausible: u64,
+    /// Frames gated out because their innovation lies too far out
+    /// ([`gate::INNOVATION`]).
+    pub gated_innovation: u64,
+}
+
+impl EstimatorCounters {
+    /// Frames gated out for either reason.
+    pub fn gated(&self) -> u64 {
+        self.gated_implausible + self.gated_innovation
+    }
+}
+
+/// Why the estimator held a frame out of the estimate ([`Estimate::gate`]):
+/// a frame that passed the protocol's checks but not the gate (most
+/// likely a corruption the checksum cannot see).
+pub mod gate {
+    /// Used.
+    pub const NONE: u8 = 0;
+    /// Speed, current or duty jumped further than the motor and the drive
+    /// allow within the frames since the last accepted one.
+    pub const IMPLAUSIBLE: u8 = 1;
+    /// The normalised innovation |z| exceeded the gate: one frame far off
+    /// the model while the frames around it fit.
+    pub const INNOVATION: u8 = 2;
 }
 
 /// One RLS estimate per frame: `fdi/<instance>/estimates`.
@@ -136,7 +163,7 @@ pub struct EstimatorCounters {
 /// after a change names no class until it has settled.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v2::Estimate")]
+#[type_name("fdi::v3::Estimate")]
 pub struct Estimate {
     /// The frame's sequence number.
     pub seq: u64,
@@ -155,8 +182,10 @@ pub struct Estimate {
     pub excitation: f64,
     /// 1 if this frame updated θ̂, 0 if it was skipped.
     pub updated: u8,
+    /// Why the frame was gated out ([`gate`]), 0 if it was not.
+    pub gate: u8,
     /// Padding, always 0.
-    pub _pad: [u8; 7],
+    pub _pad: [u8; 6],
     /// Counters so far.
     pub counters: EstimatorCounters,
     /// R̂ referred to 20 °C by the thermal model (Ω) (θ₁); NaN without one.
@@ -197,7 +226,7 @@ pub struct Estimate {
 /// One diagnosis per estimate: `fdi/<instance>/diagnosis`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v3::Diagnosis")]
+#[type_name("fdi::v4::Diagnosis")]
 pub struct Diagnosis {
     /// The frame's sequence number.
     pub seq: u64,
@@ -239,6 +268,15 @@ pub struct Diagnosis {
     pub since_change: u64,
     /// Changes detected by the estimator so far (both channels).
     pub changes: u64,
+    /// Frames the estimator gated out so far (both reasons).
+    pub gated: u64,
+    /// The line's bit-error rate as its detected errors show it
+    /// ([`crate::line::LineQuality`]; 0 before the first link report).
+    pub ber: f64,
+    /// Frames per frame sent estimated to be altered yet pass every check
+    /// of the protocol; above `[classifier] undetected_max` the state is
+    /// [`DiagnosisState::Degraded`].
+    pub undetected_rate: f64,
 }
 
 impl Diagnosis {
@@ -271,7 +309,10 @@ pub enum DiagnosisState {
     /// No updated estimate for `[classifier] stale_after_ms`: the motor is
     /// stopped, not excited, or the line is down.
     Stale = 3,
-    /// The line is too poor to trust.
+    /// The line is too poor to trust: more frames than the estimate
+    /// tolerates are estimated to be altered past the protocol's checks
+    /// (`[classifier] undetected_max`). Clears by itself when the line
+    /// recovers.
     Degraded = 4,
 }
 
@@ -350,6 +391,8 @@ pub mod link_fault {
     pub const SILENCE: u32 = 1 << 3;
     /// The frame was not sent (disconnected).
     pub const DISCONNECT: u32 = 1 << 4;
+    /// A corruption that keeps the checksum was made on purpose (sum_keeping).
+    pub const SUM_KEPT: u32 = 1 << 5;
 }
 
 /// Ground truth of one board frame (board-sim only): `fdi/<instance>/truth`.
@@ -409,7 +452,7 @@ pub struct LatencySummary {
 /// launcher's end-of-run report read this instead of every frame.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v1::Stats")]
+#[type_name("fdi::v2::Stats")]
 pub struct Stats {
     /// Report number, from 0 at the classifier's start.
     pub seq: u64,
@@ -473,6 +516,10 @@ pub struct Stats {
     pub e2e_total: LatencySummary,
     /// Diagnoses published later than one frame period after their sample, since the start.
     pub deadline_misses: u64,
+    /// The line's estimated bit-error rate (see [`Diagnosis::ber`]).
+    pub ber: f64,
+    /// Estimated undetected frames per frame (see [`Diagnosis::undetected_rate`]).
+    pub undetected_rate: f64,
 }
 
 impl Stats {

@@ -98,6 +98,10 @@ pub struct Row {
     pub reported: i32,
     /// R̂ (Ω).
     pub r_ohm: f64,
+    /// The board's true R (Ω); NaN without a truth.
+    pub true_r: f64,
+    /// The diagnosis state.
+    pub state: shared::DiagnosisState,
 }
 
 /// What `fdi demo --fast` left: its timeline, printed summary and latency log.
@@ -171,6 +175,8 @@ pub fn demo_with(tag: &str, scenario: &str, seed: u64, extra: &[&str]) -> Demo {
                 truth: f[2].parse().unwrap(),
                 reported: f[3].parse().unwrap(),
                 r_ohm: f[5].parse().unwrap(),
+                true_r: f[8].parse().unwrap(),
+                state: shared::DiagnosisState::parse(f[9]).expect("a diagnosis state"),
             }
         })
         .collect();

@@ -6,6 +6,7 @@ mod acquisition;
 mod board_sim;
 mod diagnosis;
 mod install;
+mod line;
 mod package;
 mod pipeline;
 mod plant;

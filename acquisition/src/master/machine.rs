@@ -93,6 +93,10 @@ pub struct Params {
     pub scaling: Scaling,
     /// Stop after this many frames.
     pub max_frames: Option<u64>,
+    /// Report the link health after this many frames too, not only once a
+    /// second: a fast (lossless) run takes a second's worth of frames in a
+    /// few ms, and the line's error rates are judged per report.
+    pub report_every_frames: Option<u64>,
 }
 
 impl Params {
@@ -110,6 +114,10 @@ impl Params {
                 as u64,
             scaling: cfg.scaling,
             max_frames: cfg.max_frames,
+            report_every_frames: cfg
+                .lossless
+                .then(|| 1000 / u64::from(cfg.link.period_ms.max(1)))
+                .map(|n| n.max(1)),
         }
     }
 }
@@ -190,6 +198,8 @@ pub struct Acquisition<T, O, C, S> {
     request_pending: bool,
     deadline_ns: u64,
     next_health_ns: u64,
+    /// `seq` at the last link-health report.
+    reported_seq: u64,
     pacer: Pacer,
     finished: bool,
 }
@@ -225,6 +235,7 @@ where
             request_pending: true,
             deadline_ns: u64::MAX,
             next_health_ns: now + 1_000_000_000,
+            reported_seq: 0,
             finished: false,
             clock,
             sink,
@@ -368,6 +379,9 @@ where
             self.consecutive_misses = 0;
             self.deadline_ns = now + self.period_ns + self.p.miss_tolerance_ns;
             self.pacer.on_frame(now, honest);
+            if self.p.report_every_frames.is_some_and(|n| self.seq - self.reported_seq >= n) {
+                self.report_health(now)?;
+            }
             if self.p.max_frames.is_some_and(|m| self.seq >= m) {
                 self.finished = true;
                 break;
@@ -396,16 +410,23 @@ where
         }
     }
 
-    /// Once a second (absolute ticks): the link-health report.
-    pub fn on_tick(&mut self, now: u64) -> Result<(), IpcError> {
-        if now < self.next_health_ns {
-            return Ok(());
-        }
+    /// Publishes the link-health report of `now`.
+    fn report_health(&mut self, now: u64) -> Result<(), IpcError> {
         let connected =
             self.line.is_some() && now.saturating_sub(self.last_frame_ns) < 1_000_000_000;
         report(&mut self.health, &self.dec, now, connected);
         self.sink.link_health(&self.health)?;
         self.health.seq += 1;
+        self.reported_seq = self.seq;
+        Ok(())
+    }
+
+    /// Once a second (absolute ticks): the link-health report.
+    pub fn on_tick(&mut self, now: u64) -> Result<(), IpcError> {
+        if now < self.next_health_ns {
+            return Ok(());
+        }
+        self.report_health(now)?;
         while self.next_health_ns <= now {
             self.next_health_ns += 1_000_000_000;
         }

@@ -12,7 +12,7 @@
 //! class = 1
 //! # added_r_ohm = 0.08  # optional: this resistance (Ω) instead of the class's
 //! # load_nm = 0.1       # optional: this load torque (N·m) instead of the class's
-//! [[link]]             # bit_errors | drop | insert | silence | disconnect
+//! [[link]]             # bit_errors | drop | insert | silence | disconnect | sum_keeping
 //! kind = "bit_errors"
 //! from_s = 100.0
 //! to_s = 110.0
@@ -21,6 +21,11 @@
 //! kind = "drop"        # drop / insert: `bytes` bytes at the frame at at_s
 //! at_s = 120.0
 //! bytes = 3
+//! [[link]]
+//! kind = "sum_keeping" # corruptions the checksum cannot see
+//! from_s = 0.0
+//! to_s = 600.0
+//! rate = 1e-3          # probability per frame (0–1), sum_keeping only
 //! ```
 
 use std::path::Path;
@@ -77,6 +82,10 @@ pub enum LinkFaultKind {
     /// The line goes away over an interval: the pseudo-terminal is closed,
     /// and a new one is linked at the same path when it ends.
     Disconnect,
+    /// Over an interval, corrupt a frame with probability `rate` so that it
+    /// still passes every check of the protocol: two flips at one bit
+    /// position that keep the 8-bit sum and every code ≤ 1023.
+    SumKeeping,
 }
 
 /// One link fault.
@@ -93,6 +102,9 @@ pub struct LinkFault {
     pub at_s: Option<f64>,
     /// Bit-error rate (bit_errors).
     pub ber: Option<f64>,
+    /// Probability per frame of a corruption the checksum cannot see
+    /// (sum_keeping).
+    pub rate: Option<f64>,
     /// Bytes dropped or inserted (drop, insert). By default, 1.
     pub bytes: Option<u32>,
 }
@@ -256,6 +268,11 @@ impl Scenario {
             {
                 return Err(self.invalid(format!("[[link]] #{n}: bit_errors needs ber in 0–0.5")));
             }
+            if l.kind == LinkFaultKind::SumKeeping
+                && !l.rate.is_some_and(|r| (0.0..=1.0).contains(&r))
+            {
+                return Err(self.invalid(format!("[[link]] #{n}: sum_keeping needs rate in 0–1")));
+            }
         }
         Ok(())
     }
@@ -299,6 +316,50 @@ mod tests {
         assert_eq!(sut.class_at(30.0), 3);
         assert_eq!(sut.link.len(), 2);
         assert_eq!(sut.link[1].span(0.02), (5.0, 5.02));
+    }
+
+    #[test]
+    fn parses_sum_keeping_with_its_rate_and_interval() {
+        let sut = Scenario::parse(
+            "duration_s = 900\n[[link]]\nkind = \"sum_keeping\"\nfrom_s = 0\nto_s = 600\nrate = 1e-3\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(sut.link[0].kind, LinkFaultKind::SumKeeping);
+        assert_eq!(sut.link[0].rate, Some(1e-3));
+        assert_eq!(sut.link[0].span(0.02), (0.0, 600.0));
+    }
+
+    #[test]
+    fn rejects_sum_keeping_without_an_interval_or_a_rate_in_0_to_1() {
+        for (body, want) in [
+            (
+                "kind = \"sum_keeping\"\nrate = 0.1\n",
+                "[[link]] #2 (SumKeeping) needs from_s and to_s",
+            ),
+            (
+                "kind = \"sum_keeping\"\nfrom_s = 0\nto_s = 1\n",
+                "[[link]] #2: sum_keeping needs rate",
+            ),
+            (
+                "kind = \"sum_keeping\"\nfrom_s = 0\nto_s = 1\nrate = 1.5\n",
+                "[[link]] #2: sum_keeping needs rate",
+            ),
+            (
+                "kind = \"sum_keeping\"\nfrom_s = 0\nto_s = 1\nrate = -0.1\n",
+                "[[link]] #2: sum_keeping needs rate",
+            ),
+            (
+                "kind = \"sum_keeping\"\nfrom_s = 0\nto_s = 1\nrate = nan\n",
+                "[[link]] #2: sum_keeping needs rate",
+            ),
+        ] {
+            let text = format!(
+                "duration_s = 60\n[[link]]\nkind = \"silence\"\nfrom_s = 1\nto_s = 2\n[[link]]\n{body}"
+            );
+            let e = Scenario::parse(&text, "t").unwrap_err();
+            assert!(e.to_string().contains(want), "{body:?}: {e}");
+        }
     }
 
     #[test]

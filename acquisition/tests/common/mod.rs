@@ -369,6 +369,7 @@ pub fn params() -> Params {
         reopen_backoff_max_ns: 2000 * MS,
         scaling: Scaling::default(),
         max_frames: None,
+        report_every_frames: None,
     }
 }
 

@@ -29,7 +29,7 @@ pub fn render(frame: &mut Frame, m: &View, logs: &[String]) {
     let area = frame.area();
     let [head, mid, charts, log] = Layout::vertical([
         Constraint::Length(5),
-        Constraint::Length((n + 2).max(9)),
+        Constraint::Length((n + 2).max(10)),
         Constraint::Min(6),
         // two log lines on a small terminal, three from 32 rows
         Constraint::Length(if area.height >= 32 { 5 } else { 4 }),
@@ -183,6 +183,10 @@ fn render_link(frame: &mut Frame, area: Rect, m: &View) {
             Line::raw(format!("misses {} rereq {}", l.deadline_misses, l.rerequests)),
             Line::raw(format!("reopens {} drops {}", l.reopens, l.publish_drops)),
         ]);
+        if let Some(d) = &m.last {
+            // what the checks cannot see: the gate's count and the line's rates
+            lines.push(Line::raw(format!("gated {} BER {:.0e}", d.gated, d.ber)));
+        }
     } else {
         lines.push(Line::raw("(acquisition's fdi/…/link)"));
     }
@@ -305,6 +309,8 @@ mod tests {
                 change_level: [0.12, 0.03],
                 since_change: 600 + k,
                 changes: 3,
+                gated: 7,
+                ber: 1e-3,
                 ..Diagnosis::default()
             };
             d.posteriors[..5].copy_from_slice(&[0.0, 0.012, 0.987, 0.001, 0.0]);
@@ -325,6 +331,7 @@ mod tests {
         }
         assert!(text.contains("fault free") && text.contains("+2 kg load"), "{text}");
         assert!(text.contains("link up") && text.contains("frames 1234"), "{text}");
+        assert!(text.contains("gated 7 BER 1e-3"), "{text}");
         assert!(text.contains("p50 6.10"), "{text}");
         assert!(text.contains("[Ω] · last 10 min"), "{text}");
         assert!(text.contains("classifier started"), "{text}");
