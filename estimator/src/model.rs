@@ -479,8 +479,67 @@ mod tests {
 
     /// The paper's recursion alone: synthetic frames have no heating.
     fn sut() -> MotorEstimator {
-        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
+        let model =
+            ModelSettings { thermal: None, gate: GateSettings::OFF, ..ModelSettings::default() };
         MotorEstimator::new(RlsSettings::default(), model).unwrap()
+    }
+
+    /// With the gate: frames of R = 2.2 Ω, K_E = 0.04 V/rpm and 0.1 V of
+    /// noise on v̄, the duty switching by 0.04 as a PRBS does.
+    fn gated_run(frames: u64) -> (MotorEstimator, impl FnMut(u64, f64) -> Observation) {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
+        let mut sut = MotorEstimator::new(RlsSettings::default(), model).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let noise = Normal::new(0.0, 0.1).unwrap();
+        let mut frame = move |k: u64, r: f64| {
+            let pwm = if (k * 7919) % 13 < 6 { 0.48 } else { 0.52 };
+            let ibar = 0.8 + 0.4 * (pwm - 0.5) * 10.0 + 0.02 * (k % 5) as f64;
+            let v = pwm * 24.0 + noise.sample(&mut rng);
+            Observation { seq: k, ib_a: ibar * pwm, pwm, rpm: (v - r * ibar) / 0.04 }
+        };
+        for k in 0..frames {
+            sut.step(frame(k, 2.2));
+        }
+        (sut, frame)
+    }
+
+    #[test]
+    fn one_corrupted_frame_is_held_out_and_counted_with_its_reason() {
+        let (mut sut, mut frame) = gated_run(5000);
+        let theta = *sut.rls().theta();
+        // bit 5 of the speed byte (+128 rpm): implausible
+        let mut f = frame(5000, 2.2);
+        f.rpm += 128.0;
+        let e = sut.step(f);
+        assert_eq!((e.gate, e.updated), (gate::IMPLAUSIBLE, 0));
+        assert_eq!(*sut.rls().theta(), theta, "the estimate did not move");
+        // bit 3 of the speed byte (+32 rpm, 1.3 V): plausible, but 13 σ off
+        let mut f = frame(5001, 2.2);
+        f.rpm += 32.0;
+        let e = sut.step(f);
+        assert_eq!((e.gate, e.updated), (gate::INNOVATION, 0));
+        assert_eq!(*sut.rls().theta(), theta);
+        let e = sut.step(frame(5002, 2.2));
+        assert_eq!((e.gate, e.updated), (gate::NONE, 1));
+        let c = sut.counters();
+        assert_eq!((c.gated_implausible, c.gated_innovation, c.changes_detected), (1, 1, 0));
+    }
+
+    #[test]
+    fn a_lasting_step_beyond_the_gate_is_a_change_not_outliers() {
+        let (mut sut, mut frame) = gated_run(5000);
+        // R + 2 Ω: 1.6 V, far beyond the gate, on every frame from now on
+        let gates: Vec<u8> = (5000..5003).map(|k| sut.step(frame(k, 4.2)).gate).collect();
+        assert_eq!(gates, [gate::INNOVATION, gate::INNOVATION, gate::NONE]);
+        assert_eq!(sut.counters().changes_detected, 1, "declared at the third");
+        for k in 5003..5300 {
+            let e = sut.step(frame(k, 4.2));
+            assert_eq!(e.gate, gate::NONE, "frame {k} after the change");
+        }
+        let r = sut.rls().theta()[0];
+        assert!((r - 4.2).abs() < 0.1, "re-converged to {r}");
     }
 
     /// A consistent observation for R = 2.2 Ω, K_E = 0.04 V/rpm at 24 V.
