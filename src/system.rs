@@ -136,6 +136,10 @@ const SIM_SILENCE_NS: u64 = 10_000_000_000;
 /// through (a noisy line) ends once no diagnosis has come for this long (ns).
 const SIM_DRAINED_NS: u64 = 2_000_000_000;
 
+/// A frame joined with its truth: seq, motor time (s), true class,
+/// sample instant (ns), true R (Ω).
+type Joined = (u64, f64, u32, u64, f64);
+
 /// The join of the frames acquisition published with board-sim's truth,
 /// in constant memory: a frame's truth is the next pending truth with the
 /// same bytes (frames lost on the line leave truths nobody matches, and a
@@ -144,7 +148,7 @@ const SIM_DRAINED_NS: u64 = 2_000_000_000;
 struct TruthJoin {
     pending: VecDeque<Truth>,
     /// Per frame seq % RING: (seq, motor time, true class, true sample instant).
-    ring: Vec<Option<(u64, f64, u32, u64, f64)>>,
+    ring: Vec<Option<Joined>>,
     max_frame_seq: Option<u64>,
     /// The scenario's last frame has come through acquisition.
     last_frame_seen: bool,

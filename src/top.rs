@@ -334,6 +334,12 @@ mod tests {
             r_ohm: 4.321,
             since_change: u64::MAX,
             e2e_last: shared::LatencySummary { count: 50, p99_ns: 6_500_000, ..Default::default() },
+            estimator: shared::EstimatorCounters {
+                gated_implausible: 2,
+                gated_innovation: 3,
+                ..Default::default()
+            },
+            ber: 1e-3,
             link: shared::LinkHealth {
                 t_ns: 1,
                 connected: 1,
@@ -348,7 +354,8 @@ mod tests {
         assert_eq!(c[2], "ok");
         assert_eq!(c[4], "4.321");
         assert_eq!(c[6], "up 77");
-        assert_eq!(c[8], "6.50 ms");
+        assert_eq!((c[8].as_str(), c[9].as_str()), ("5", "1e-3"), "gated, BER");
+        assert_eq!(c[10], "6.50 ms");
         // A classifier that stopped reporting is gone, whatever it said last.
         assert_eq!(cells("pump1", Some(&s), 20_000_000_000)[2], "gone");
     }

@@ -46,7 +46,7 @@ const BLIND_MASKS: [u8; 9] = [0x03, 0xFF, 0x03, 0xFF, 0x03, 0xFF, 0xFF, 0xFF, 0x
 /// passes when no seen bit flipped and the syndrome is 0; minus the frame
 /// with no flip at all.
 pub fn escape_probability(p: f64) -> f64 {
-    if !(p > 0.0) {
+    if p.is_nan() || p <= 0.0 {
         return 0.0;
     }
     let p = p.min(0.5);
@@ -74,7 +74,7 @@ pub fn escape_probability(p: f64) -> f64 {
 /// The bit-error rate that makes a share `fer` of frames fail:
 /// p = 1 − (1 − fer)^(1/88) (the few that escape left out).
 pub fn ber_from_frame_errors(fer: f64) -> f64 {
-    if !(fer > 0.0) {
+    if fer.is_nan() || fer <= 0.0 {
         return 0.0;
     }
     1.0 - (1.0 - fer.min(1.0 - 1e-12)).powf(1.0 / f64::from(FRAME_BITS))

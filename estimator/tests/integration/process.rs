@@ -147,7 +147,10 @@ fn one_estimate_per_frame_converges_counts_and_resumes_after_sigterm() {
     assert_eq!(c.frames, sent.len() as u64);
     assert_eq!(c.lost_frames, lost);
     assert_eq!(c.skipped_low_pwm, low);
-    assert_eq!(c.updates + c.skipped_low_pwm + c.skipped_low_excitation, c.frames);
+    // every frame is accounted for once: used, skipped or gated (these
+    // synthetic frames jump between operating points further than the
+    // paper's motor can, so the plausibility gate holds many out)
+    assert_eq!(c.updates + c.skipped_low_pwm + c.skipped_low_excitation + c.gated(), c.frames);
     assert!(got.iter().filter(|e| e.updated == 0).count() as u64 >= low);
     assert!(last.p_diag[0] > 0.0 && last.p_diag[1] > 0.0);
 
