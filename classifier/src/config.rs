@@ -116,7 +116,9 @@ impl Default for ClassifierConfig {
             log: None,
             stale_after_ms: crate::diagnoser::DEFAULT_STALE_AFTER_MS,
             undetected_max: crate::diagnoser::DEFAULT_UNDETECTED_MAX,
-            line_window_s: 60.0,
+            // the line's default window, in seconds at the default period
+            line_window_s: shared::line::LineQualitySettings::default().window_frames
+                * shared::protocol::DEFAULT_PERIOD_S,
             screen: ScreenMode::Auto,
             lossless: false,
             chart_span_s: 600,

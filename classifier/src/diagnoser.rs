@@ -73,7 +73,7 @@ pub struct Diagnoser {
 /// large: an undetected error among the settle time's 500 frames (10 s)
 /// can then name a class. At 2·10⁻⁴ the chance of one among them is under
 /// 10 %. A bit-error rate of 10⁻³ gives 9·10⁻⁵ (the class is reported),
-/// 3·10⁻³ gives 7·10⁻⁴ (degraded).
+/// 3·10⁻³ gives 6·10⁻⁴ (degraded).
 pub const DEFAULT_UNDETECTED_MAX: f64 = 2e-4;
 
 /// The default credible posterior: 0.999 (`[classifier] credible_posterior`).

@@ -31,8 +31,9 @@ use crate::model::Observation;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GateSettings {
     /// Largest normalised innovation |z| (σ) of a frame taken. By default,
-    /// 6: a Gaussian innovation exceeds it once in 5·10⁸ frames, and the
-    /// heavier tails of a real line's innovations about once a day; a bit
+    /// 6: a Gaussian innovation exceeds it once in 5·10⁸ frames, and on
+    /// board-sim's clean line no frame of the 45 000 of each paper
+    /// scenario did (the innovations' tails are heavier than Gaussian); a bit
     /// error at bit 3 or above of the speed byte (32 rpm, 9 σ on the
     /// paper's motor) or bit 5 of the duty byte (3 V) lies far beyond it.
     pub innovation: f64,
