@@ -55,8 +55,8 @@ fn main() {
         seq += 1;
         let t = s.truth.motor_time_s;
         if t > 20.0 {
-            highest[0] = highest[0].max(e.change_level[0]);
-            highest[1] = highest[1].max(e.change_level[1]);
+            highest[0] = highest[0].max(e.motor.change_level[0]);
+            highest[1] = highest[1].max(e.motor.change_level[1]);
         }
         let now = (e.counters.changes_detected, e.counters.load_changes_detected);
         if now != seen {

@@ -159,7 +159,7 @@ fn one_run(
         instance: instance.to_owned(),
         state_dir: std::path::absolute(dir)?,
         config: Some(config.to_owned()),
-        storage: shared::StorageConfig::default(),
+        storage: runtime::StorageConfig::default(),
         screen: Screen::Off,
         duration: None,
         log: None,

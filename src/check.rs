@@ -14,7 +14,7 @@ use std::ffi::CString;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
-use shared::realtime::{Limits, Realtime};
+use runtime::realtime::{Limits, Realtime};
 
 /// How one check came out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -235,7 +235,7 @@ fn unit_settings(dir: &Path, process: &str, instance: &str) -> Option<UnitSettin
 const TYPICAL_MAPPED: u64 = 96 << 20;
 
 fn running_pid(instance: &str, process: &str) -> Option<u32> {
-    let holder = shared::InstanceLock::holder(instance, process)?;
+    let holder = runtime::InstanceLock::holder(instance, process)?;
     holder.split_whitespace().last()?.parse().ok()
 }
 
@@ -325,7 +325,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     }
 
     // Configuration.
-    let file = match shared::config::load_for(instance, opts.config.as_deref()) {
+    let file = match runtime::config::load_for(instance, opts.config.as_deref()) {
         Ok(f) => f,
         Err(e) => {
             out.fail(format!("{e}"));
@@ -336,7 +336,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     if files.is_empty() {
         out.note(format!(
                 "configuration: no file (looked for {0}/fdi.toml and {0}/{instance}.toml): every setting at its default",
-                shared::config::config_dir().display()
+                runtime::config::config_dir().display()
             ),
         );
     }
@@ -389,7 +389,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     match &port {
         None => out.fail(format!(
                 "serial port: none set; set port in [link] of {}/{instance}.toml to the adapter's /dev/serial/by-id/ name",
-                shared::config::config_dir().display()
+                runtime::config::config_dir().display()
             ),
         ),
         Some(port) => check_port(&mut out, port, instance, &account, link.as_ref()),
@@ -413,7 +413,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     let state_dir = match &opts.state_dir {
         Some(d) => Ok(std::path::absolute(d).unwrap_or_else(|_| d.clone())),
         None if units_dir.is_some() => Ok(PathBuf::from("/var/lib/fdi").join(instance)),
-        None => shared::state::default_dir(instance).map_err(|e| e.to_string()),
+        None => runtime::state::default_dir(instance).map_err(|e| e.to_string()),
     };
     match state_dir {
         Err(e) => out.fail(format!("state directory: {e}")),
@@ -460,7 +460,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     // Is it running?
     let running: Vec<String> = ["acquisition", "estimator", "classifier", "fdi"]
         .iter()
-        .filter_map(|p| shared::InstanceLock::holder(instance, p))
+        .filter_map(|p| runtime::InstanceLock::holder(instance, p))
         .collect();
     if !running.is_empty() {
         out.note(format!("instance {instance} is running: {}", running.join(", ")));
@@ -476,9 +476,9 @@ fn check_realtime(
     account: &Account,
     instance: &str,
 ) {
-    let online = shared::realtime::online_cpus();
+    let online = runtime::realtime::online_cpus();
     let isolated = std::fs::read_to_string("/sys/devices/system/cpu/isolated")
-        .map(|t| shared::realtime::parse_cpu_list(&t))
+        .map(|t| runtime::realtime::parse_cpu_list(&t))
         .unwrap_or_default();
     let mut any_rt = false;
     for (process, table, rt, unit) in wishes {
@@ -500,7 +500,7 @@ fn check_realtime(
             }
         };
         let mapped = running_pid(instance, process)
-            .and_then(shared::realtime::mapped_bytes_of)
+            .and_then(runtime::realtime::mapped_bytes_of)
             .unwrap_or(TYPICAL_MAPPED);
         let refusals = rt.check(&limits, &online, mapped);
         let whose = match unit {
@@ -584,7 +584,7 @@ fn check_port(
     }
     // Exclusive open: unless this instance's acquisition already holds it.
     let baud = link.map_or(shared::BAUD, |l| l.baud);
-    if let Some(holder) = shared::InstanceLock::holder(instance, "acquisition") {
+    if let Some(holder) = runtime::InstanceLock::holder(instance, "acquisition") {
         out.ok(format!("serial port {port}: in use by this instance ({holder})"));
         return;
     }

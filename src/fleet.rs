@@ -15,10 +15,11 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
-use shared::args::{
+use runtime::args::{
     self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, Common, EstimatorArgs, PlantLinkArgs,
 };
-use shared::{Inlet, InstanceLock, Stats, StorageConfig, Topic, monotonic_ns, shutdown};
+use runtime::{InstanceLock, StorageConfig};
+use shared::{Inlet, Stats, monotonic_ns, shutdown, topic};
 
 use crate::procs::{LogSpec, Proc, Stdout, Usage, binaries_dir, stop_all};
 use crate::supervise::{Event, Member, OnExit, Supervisor};
@@ -148,7 +149,7 @@ impl Instance {
             kinds.push("board-sim");
         }
         // The plant link runs where the motor's configuration names a broker.
-        let plant_link = shared::config::load_for(&motor.instance, opts.config.as_deref())?
+        let plant_link = runtime::config::load_for(&motor.instance, opts.config.as_deref())?
             .has_key("mqtt", "host");
         if plant_link {
             kinds.push("plant-link");
@@ -158,12 +159,12 @@ impl Instance {
                 anyhow::bail!(
                     "instance {} is already running: {holder} holds {}; stop it first",
                     motor.instance,
-                    shared::lock::lock_path(&motor.instance, kind).display()
+                    runtime::lock::lock_path(&motor.instance, kind).display()
                 );
             }
         }
         std::fs::create_dir_all(&motor.state_dir)?;
-        let stats = Inlet::open(node, &motor.instance, Topic::Stats)?;
+        let stats = Inlet::open(node, &motor.instance, topic::STATS)?;
         let mut members = Vec::with_capacity(4);
         let dir = &motor.state_dir;
         if let Some(sim) = &opts.sim {
@@ -246,7 +247,7 @@ pub fn run(opts: &FleetOptions) -> anyhow::Result<Vec<MotorResult>> {
         needed.push("board-sim");
     }
     for m in &opts.motors {
-        if shared::config::load_for(&m.instance, opts.config.as_deref())?.has_key("mqtt", "host") {
+        if runtime::config::load_for(&m.instance, opts.config.as_deref())?.has_key("mqtt", "host") {
             needed.push("plant-link");
             break;
         }
@@ -380,7 +381,7 @@ pub fn status_line(instance: &str, s: Option<&Stats>, now_ns: u64) -> String {
         s.state().as_str(),
         s.reported_class,
         s.posterior,
-        s.r_ohm,
+        s.motor.r_ohm,
         if s.link.connected != 0 { "up" } else { "down" },
         s.link.frames_good,
         s.link.deadline_misses,

@@ -19,7 +19,7 @@
 #![warn(missing_docs)]
 
 /// The latency histograms and their `.hlog` live in `shared` (the classifier keeps them).
-pub use shared::{hlog, latency};
+pub use runtime::{hlog, latency};
 
 pub mod bench;
 pub mod check;

@@ -209,7 +209,7 @@ fn options(
 ) -> anyhow::Result<RunOptions> {
     let instance = c.instance.unwrap_or(default_instance);
     shared::ipc::validate_instance(&instance)?;
-    let file = shared::config::load_for(&instance, c.config.as_deref())?;
+    let file = runtime::config::load_for(&instance, c.config.as_deref())?;
     let storage = file.storage()?;
     let period_ms = file.period_ms()?;
     let state_dir = if matches!(source, Source::Port(_)) {
@@ -217,7 +217,7 @@ fn options(
             c.out.is_none(),
             "fdi run keeps its files in the instance's state directory; give --state-dir, not --out"
         );
-        shared::state::resolve(&instance, c.state_dir.as_deref())?
+        runtime::state::resolve(&instance, c.state_dir.as_deref())?
     } else {
         let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -254,7 +254,7 @@ fn run_plant(c: Common, duration: Option<f64>, lossless: bool) -> anyhow::Result
         );
     };
     let config = std::path::absolute(config)?;
-    let file = shared::ConfigFile::load(&config)?;
+    let file = runtime::ConfigFile::load(&config)?;
     anyhow::ensure!(
         !file.plant().is_empty(),
         "{} lists no [[motor]]; give --port DEV for one motor, or add [[motor]] tables (instance, port)",
@@ -276,10 +276,10 @@ fn run_plant(c: Common, duration: Option<f64>, lossless: bool) -> anyhow::Result
         };
         // --state-dir is the plant's root: each motor gets its own folder in it.
         let dir = c.state_dir.as_deref().map(|d| d.join(&m.instance));
-        let state_dir = shared::state::resolve(&m.instance, dir.as_deref())?;
+        let state_dir = runtime::state::resolve(&m.instance, dir.as_deref())?;
         motors.push(fdi::fleet::Motor { instance: m.instance.clone(), port, state_dir });
     }
-    let loaded = shared::config::load_for(&motors[0].instance, Some(&config))?;
+    let loaded = runtime::config::load_for(&motors[0].instance, Some(&config))?;
     let opts = fdi::fleet::FleetOptions {
         motors,
         config: Some(config),
@@ -335,7 +335,7 @@ fn bench_motors(
             }
         })
         .collect();
-    let file = shared::config::load_for(&motors[0].instance, c.config.as_deref())?;
+    let file = runtime::config::load_for(&motors[0].instance, c.config.as_deref())?;
     let period_ms = file.period_ms()?;
     let opts = fdi::fleet::FleetOptions {
         motors,
@@ -375,7 +375,7 @@ fn main() {
 fn real_main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     // The launcher's own events (a paused log, a budget removal, a restart): warn by default.
-    shared::logging::init("warn");
+    runtime::logging::init("warn");
     shared::shutdown::install()?;
     let pid = std::process::id();
     match cli.cmd {
@@ -446,8 +446,8 @@ fn real_main() -> anyhow::Result<()> {
         }
         Cmd::Top { plain, count } => fdi::top::run(plain, count)?,
         Cmd::Units { config, wants_dir, unit_dir } => {
-            let path = config.unwrap_or_else(|| shared::config::config_dir().join("fdi.toml"));
-            let file = shared::ConfigFile::load(&path)?;
+            let path = config.unwrap_or_else(|| runtime::config::config_dir().join("fdi.toml"));
+            let file = runtime::ConfigFile::load(&path)?;
             let targets: Vec<String> =
                 file.plant().iter().map(|m| format!("fdi@{}.target", m.instance)).collect();
             match wants_dir {

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
 use std::time::Duration;
 
-use shared::{RotatingLog, StorageConfig};
+use runtime::{RotatingLog, StorageConfig};
 
 /// Where the process binaries are: beside the launcher. Under `cargo run`
 /// they are (re)built first with the launcher's profile, so a fresh clone
@@ -196,8 +196,8 @@ impl Proc {
     }
 
     /// The process that `args` describe, from `bins` (the typed command
-    /// line of [`shared::args`]), not started yet.
-    pub fn prepare_typed<A: shared::args::ProcessArgs>(
+    /// line of [`runtime::args`]), not started yet.
+    pub fn prepare_typed<A: runtime::args::ProcessArgs>(
         bins: &Path,
         args: &A,
         out: Stdout,
@@ -221,7 +221,7 @@ impl Proc {
     }
 
     /// Starts the process that `args` describe at once.
-    pub fn start_typed<A: shared::args::ProcessArgs>(
+    pub fn start_typed<A: runtime::args::ProcessArgs>(
         bins: &Path,
         args: &A,
         out: Stdout,

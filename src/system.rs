@@ -22,12 +22,13 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use runtime::{InstanceLock, StorageConfig};
 use shared::{
-    Diagnosis, DiagnosisState, Frame, Inlet, InstanceLock, LinkHealth, RawFrame, Stats,
-    StorageConfig, Topic, Truth, monotonic_ns, shutdown,
+    Diagnosis, DiagnosisState, Frame, Inlet, LinkHealth, RawFrame, Stats, Truth, monotonic_ns,
+    shutdown, topic,
 };
 
-use shared::args::{
+use runtime::args::{
     self, AcquisitionArgs, BoardSimArgs, ClassifierArgs, EstimatorArgs, PlantLinkArgs,
 };
 
@@ -297,9 +298,9 @@ impl Observer {
                 None => None,
             };
             Some(SimWatch {
-                truth: Inlet::open(node, instance, Topic::Truth)?,
-                frames: Inlet::open(node, instance, Topic::Frames)?,
-                diagnosis: Inlet::open(node, instance, Topic::Diagnosis)?,
+                truth: Inlet::open(node, instance, topic::TRUTH)?,
+                frames: Inlet::open(node, instance, topic::FRAMES)?,
+                diagnosis: Inlet::open(node, instance, topic::DIAGNOSIS)?,
                 join: TruthJoin::new(),
                 segments: SegmentTracker::new(SETTLE_S, 60.0),
                 plot: PlotData::new(),
@@ -312,8 +313,8 @@ impl Observer {
         };
         Ok(Self {
             sim,
-            stats: Inlet::open(node, instance, Topic::Stats)?,
-            link: Inlet::open(node, instance, Topic::Link)?,
+            stats: Inlet::open(node, instance, topic::STATS)?,
+            link: Inlet::open(node, instance, topic::LINK)?,
             last_stats: None,
             diagnoses: 0,
             last_diagnosis: None,
@@ -393,8 +394,8 @@ impl Observer {
                 true_class: truth.map_or(-1, |t| t.1 as i32),
                 reported: d.reported_class,
                 instant: d.instant_class,
-                r_ohm: d.r_ohm,
-                ke_v_per_rpm: d.ke_v_per_rpm,
+                r_ohm: d.motor.r_ohm,
+                ke_v_per_rpm: d.motor.ke_v_per_rpm,
                 e2e_ns: stages[E2E],
             };
             self.diagnoses += 1;
@@ -462,7 +463,7 @@ fn check_not_running(instance: &str, kinds: &[&str]) -> anyhow::Result<()> {
         if let Some(holder) = InstanceLock::holder(instance, kind) {
             anyhow::bail!(
                 "instance {instance} is already running: {holder} holds {}; stop it first or choose another --instance",
-                shared::lock::lock_path(instance, kind).display()
+                runtime::lock::lock_path(instance, kind).display()
             );
         }
     }
@@ -550,7 +551,7 @@ impl<'a> Run<'a> {
             kinds.push("board-sim");
         }
         // The plant link runs where the instance's configuration names a broker.
-        let plant_link = shared::config::load_for(&opts.instance, opts.config.as_deref())?
+        let plant_link = runtime::config::load_for(&opts.instance, opts.config.as_deref())?
             .has_key("mqtt", "host");
         if plant_link {
             kinds.push("plant-link");
@@ -564,7 +565,7 @@ impl<'a> Run<'a> {
         let timeline = (sim && opts.plots).then(|| dir.join("timeline.csv"));
         let obs = Observer::open(&node, &opts.instance, budget_ns, sim, timeline)?;
         let lossless = opts.lossless || matches!(opts.source, Source::Sim { fast: true, .. });
-        let common = shared::args::Common {
+        let common = runtime::args::Common {
             instance: opts.instance.clone(),
             config: opts.config.clone(),
             state_dir: Some(dir.clone()),

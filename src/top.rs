@@ -12,7 +12,7 @@ use std::fmt::Write as _;
 use std::io::Read as _;
 use std::os::fd::AsRawFd as _;
 
-use shared::{CLASS_NONE, CLASS_UNKNOWN, Inlet, Stats, Topic, monotonic_ns, shutdown};
+use shared::{CLASS_NONE, CLASS_UNKNOWN, Inlet, Stats, monotonic_ns, shutdown, topic};
 
 /// A summary older than this is of a classifier that stopped reporting (s).
 const STALE_S: f64 = 3.0;
@@ -34,12 +34,12 @@ impl Fleet {
     /// Lists the instances again (new ones subscribed, gone ones dropped)
     /// and takes every summary waiting.
     fn refresh(&mut self, node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>) {
-        match shared::ipc::instances_with(Topic::Stats) {
+        match shared::ipc::instances_with(topic::STATS) {
             Ok(names) => {
                 self.rows.retain(|k, _| names.contains(k));
                 for n in names {
                     if !self.rows.contains_key(&n)
-                        && let Ok(inlet) = Inlet::open_existing(node, &n, Topic::Stats)
+                        && let Ok(inlet) = Inlet::open_existing(node, &n, topic::STATS)
                     {
                         self.rows.insert(n, Row { inlet, last: None });
                     }
@@ -93,10 +93,10 @@ fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; COLUMNS] {
         0 => shared::protocol::DEFAULT_PERIOD_S,
         ms => f64::from(ms) / 1e3,
     };
-    let change = if s.since_change == u64::MAX {
+    let change = if s.motor.since_change == u64::MAX {
         format!("none ({})", s.changes)
     } else {
-        format!("{:.0}s ago ({})", s.since_change as f64 * period_s, s.changes)
+        format!("{:.0}s ago ({})", s.motor.since_change as f64 * period_s, s.changes)
     };
     let l = &s.link;
     let link = if l.t_ns == 0 {
@@ -112,7 +112,7 @@ fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; COLUMNS] {
         class_text(s),
         state,
         format!("{:.3}", s.posterior),
-        format!("{:.3}", s.r_ohm),
+        format!("{:.3}", s.motor.r_ohm),
         change,
         link,
         format!("{bad}/{}", l.deadline_misses),
@@ -331,8 +331,11 @@ mod tests {
             n_classes: 5,
             reported_class: 1,
             posterior: 0.991,
-            r_ohm: 4.321,
-            since_change: u64::MAX,
+            motor: shared::MotorState {
+                r_ohm: 4.321,
+                since_change: u64::MAX,
+                ..Default::default()
+            },
             e2e_last: shared::LatencySummary { count: 50, p99_ns: 6_500_000, ..Default::default() },
             estimator: shared::EstimatorCounters {
                 gated_implausible: 2,

@@ -9,9 +9,9 @@
 //! - [`transport`]: the serial line behind the [`transport::Transport`] trait.
 #![warn(missing_docs)]
 
-/// Logs to stderr (`shared::logging`, info by default; `RUST_LOG` filters).
+/// Logs to stderr (`runtime::logging`, info by default; `RUST_LOG` filters).
 pub fn init_logging() {
-    shared::logging::init("info");
+    runtime::logging::init("info");
 }
 
 pub mod master;

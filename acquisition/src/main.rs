@@ -14,9 +14,9 @@ use shared::Scaling;
 #[derive(Debug, Parser)]
 #[command(name = "acquisition", version)]
 struct Args {
-    /// The command line, as `shared::args` describes it for every user.
+    /// The command line, as `runtime::args` describes it for every user.
     #[command(flatten)]
-    a: shared::args::AcquisitionArgs,
+    a: runtime::args::AcquisitionArgs,
 }
 
 fn main() {
@@ -30,7 +30,7 @@ fn main() {
 fn real_main() -> anyhow::Result<()> {
     let args = Args::parse().a;
     shared::ipc::validate_instance(&args.common.instance)?;
-    let file = shared::config::load_for(&args.common.instance, args.common.config.as_deref())?;
+    let file = runtime::config::load_for(&args.common.instance, args.common.config.as_deref())?;
     let mut link: LinkConfig = file.table("link")?;
     let scaling: Scaling = file.table("scaling")?;
     scaling.validate()?;
@@ -46,7 +46,7 @@ fn real_main() -> anyhow::Result<()> {
     };
     let storage = file.storage()?;
     let state_dir =
-        shared::state::resolve(&args.common.instance, args.common.state_dir.as_deref())?;
+        runtime::state::resolve(&args.common.instance, args.common.state_dir.as_deref())?;
     shared::shutdown::install().context("installing signal handlers")?;
     let cfg = AcqConfig {
         port,

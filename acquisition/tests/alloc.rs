@@ -6,7 +6,7 @@ mod common;
 use common::*;
 
 #[global_allocator]
-static ALLOC: shared::alloc_count::Counting = shared::alloc_count::Counting;
+static ALLOC: fdi_testkit::alloc_count::Counting = fdi_testkit::alloc_count::Counting;
 
 const T0: u64 = 1_000 * S;
 
@@ -17,7 +17,7 @@ fn the_frame_loop_allocates_nothing_in_steady_state() {
     let mut acq = machine(&w, paced_frames(T0 + 5 * MS, 0..1000), never(&w), params());
     drive(&mut acq, 100_000, |a| a.published() >= 100);
     assert!(acq.pacer().engaged());
-    let n = shared::alloc_count::allocations_in(|| {
+    let n = fdi_testkit::alloc_count::allocations_in(|| {
         drive(&mut acq, 100_000, |a| a.published() >= 900);
     });
     assert_eq!(n, 0, "allocations in 800 frames and 16 reports (timer mode)");
@@ -35,7 +35,7 @@ fn the_frame_loop_allocates_nothing_in_steady_state() {
     }
     let mut acq = machine(&w, script, never(&w), params());
     drive(&mut acq, 100_000, |a| a.published() >= 2000);
-    let n = shared::alloc_count::allocations_in(|| {
+    let n = fdi_testkit::alloc_count::allocations_in(|| {
         drive(&mut acq, 100_000, |a| a.published() >= 7000);
     });
     assert_eq!(n, 0, "allocations in 5000 frames (fast run)");
@@ -48,7 +48,7 @@ fn a_record_row_allocates_nothing_once_grown() {
     let f = shared::Frame { seq: u64::MAX, ph1_a: -0.1234567890123, ..Default::default() };
     rows.append(&mut buf, &f);
     buf.clear();
-    let n = shared::alloc_count::allocations_in(|| {
+    let n = fdi_testkit::alloc_count::allocations_in(|| {
         for k in 0..500 {
             let f = shared::Frame { seq: k, ph1_a: k as f64 * 0.02 - 10.24, pwm: 0.5, ..f };
             rows.append(&mut buf, &f);

@@ -11,7 +11,7 @@
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
-use shared::{Delivery, Estimate, LinkHealth, Outlet, Stamps, Topic};
+use shared::{Delivery, Estimate, LinkHealth, Outlet, Stamps, topic};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -20,8 +20,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     shared::shutdown::install()?;
     let node = shared::ipc::node("classifier-feed")?;
     let estimates =
-        Outlet::<Estimate>::open(&node, &instance, Topic::Estimates, Delivery::RealTime)?;
-    let link = Outlet::<LinkHealth>::open(&node, &instance, Topic::Link, Delivery::RealTime)?;
+        Outlet::<Estimate>::open(&node, &instance, topic::ESTIMATES, Delivery::RealTime)?;
+    let link = Outlet::<LinkHealth>::open(&node, &instance, topic::LINK, Delivery::RealTime)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let noise = Normal::new(0.0, 1.0)?;
     let phases: Vec<(f64, f64)> = classifier::model::PAPER_TABLE4_R
@@ -50,8 +50,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 estimate_published_ns: now,
                 ..Stamps::default()
             },
-            r_ohm: r,
-            ke_v_per_rpm: 0.0296 + 2e-5 * noise.sample(&mut rng),
+            motor: shared::MotorState {
+                r_ohm: r,
+                ke_v_per_rpm: 0.0296 + 2e-5 * noise.sample(&mut rng),
+                ..Default::default()
+            },
             updated: 1,
             ..Estimate::default()
         })?;

@@ -17,14 +17,15 @@
 //! lossless = false             # publish diagnoses with back-pressure (fast test runs)
 //! chart_span_s = 600           # dashboard chart span \[s\]
 //!
-//! [classifier.realtime]        # shared::Realtime
+//! [classifier.realtime]        # runtime::Realtime
 //! cpu = 1
 //! ```
 
 use std::path::{Path, PathBuf};
 
+use runtime::{Realtime, StorageConfig};
 use serde::{Deserialize, Serialize};
-use shared::{Delivery, Realtime, StorageConfig};
+use shared::Delivery;
 
 use crate::error::ModelError;
 use crate::hysteresis::DEFAULT_HOLD;
@@ -339,7 +340,7 @@ mod tests {
 
     #[test]
     fn flags_override_config_and_paths_are_relative_to_it() {
-        let cfg = shared::ConfigFile::parse(
+        let cfg = runtime::ConfigFile::parse(
             Path::new("/etc/fdi/x.toml"),
             "[classifier]\nhold_estimates = 7\nlog = \"d.csv\"\nscreen = \"off\"\nunknown_mahalanobis2 = 20.0\n[classifier.realtime]\ncpu = 0\n",
         )
@@ -378,7 +379,7 @@ mod tests {
     #[test]
     fn unknown_key_is_an_error() {
         let cfg =
-            shared::ConfigFile::parse(Path::new("x.toml"), "[classifier]\nhold = 3\n").unwrap();
+            runtime::ConfigFile::parse(Path::new("x.toml"), "[classifier]\nhold = 3\n").unwrap();
         let e = cfg.table::<ClassifierConfig>("classifier").unwrap_err().to_string();
         assert!(e.contains("hold"), "{e}");
     }

@@ -39,6 +39,7 @@
 use shared::line::{LineQuality, LineQualitySettings};
 use shared::{
     CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, LinkHealth, MAX_CLASSES,
+    MotorState,
 };
 
 use crate::bayes::Classification;
@@ -131,7 +132,7 @@ impl Diagnoser {
     fn decide(&self, e: &Estimate, x: &[f64; 2], x_var: &[f64; 2], c: &Classification) -> i32 {
         let d = self.model.dim();
         let known = x[..d].iter().chain(&x_var[..d]).all(|v| v.is_finite());
-        if e.since_change == 0 || !known {
+        if e.motor.since_change == 0 || !known {
             return CLASS_NONE;
         }
         let instant = c.instant_class(self.bound);
@@ -140,7 +141,7 @@ impl Diagnoser {
         }
         if c.posteriors[instant as usize] >= self.credible {
             instant
-        } else if e.since_change >= self.settle_estimates {
+        } else if e.motor.since_change >= self.settle_estimates {
             CLASS_UNKNOWN
         } else {
             CLASS_NONE
@@ -233,7 +234,7 @@ impl Diagnoser {
             (CLASS_NONE, DiagnosisState::Degraded)
         } else {
             self.stale = false;
-            if e.since_change == 0 {
+            if e.motor.since_change == 0 {
                 // a change: the class reported so far no longer holds
                 self.hysteresis.suspend();
             }
@@ -245,8 +246,7 @@ impl Diagnoser {
         let d = Diagnosis {
             seq: e.seq,
             stamps: e.stamps,
-            r_ohm: e.r_ohm,
-            ke_v_per_rpm: e.ke_v_per_rpm,
+            motor: e.motor,
             n_classes: c.n_classes as u32,
             reported_class: reported,
             instant_class: instant,
@@ -259,11 +259,6 @@ impl Diagnoser {
                 x_var[0].sqrt(),
                 if self.model.dim() > 1 { x_var[1].sqrt() } else { f64::NAN },
             ],
-            r20_norm_ohm: e.r20_norm_ohm,
-            i_mean_a: e.i_mean_a,
-            winding_c: e.winding_c,
-            change_level: e.change_level,
-            since_change: e.since_change,
             changes: e.counters.changes_detected + e.counters.load_changes_detected,
             gated: e.counters.gated(),
             ber: self.line.ber(),
@@ -293,8 +288,11 @@ impl Diagnoser {
         let none_yet = self.last_estimate_ns == 0;
         Some(Diagnosis {
             stamps: shared::Stamps::default(),
-            r_ohm: if none_yet { f64::NAN } else { self.last.r_ohm },
-            ke_v_per_rpm: if none_yet { f64::NAN } else { self.last.ke_v_per_rpm },
+            motor: if none_yet {
+                MotorState { r_ohm: f64::NAN, ke_v_per_rpm: f64::NAN, ..self.last.motor }
+            } else {
+                self.last.motor
+            },
             reported_class: CLASS_NONE,
             instant_class: CLASS_NONE,
             state: DiagnosisState::Stale as u8,
@@ -345,11 +343,14 @@ mod tests {
         Estimate {
             seq,
             stamps: Stamps { sample_ns: 5_000_000_000 + seq * 20_000_000, ..Stamps::default() },
-            r_ohm: r,
+            motor: shared::MotorState {
+                r_ohm: r,
+                ke_v_per_rpm: 0.0295,
+                since_change: u64::MAX,
+                ..Default::default()
+            },
             r_norm_ohm: r,
-            ke_v_per_rpm: 0.0295,
             updated: 1,
-            since_change: u64::MAX,
             ..Estimate::default()
         }
     }

@@ -1,6 +1,6 @@
 //! The diagnosis log: one CSV line per diagnosis, written off the
-//! diagnosis path by a [`shared::LogThread`] into a rotating
-//! [`shared::RotatingLog`].
+//! diagnosis path by a [`runtime::LogThread`] into a rotating
+//! [`runtime::RotatingLog`].
 //!
 //! Columns: `seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,…,p{n−1},latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns,state`.
 //!
@@ -22,12 +22,13 @@
 //! Whole lines only, in every file, current or rotated; a torn last line
 //! (power loss) is cut at open; a file with another header (another model
 //! or version) is rotated out, not appended to; a full disk pauses the log
-//! and counts the rows not written (see [`shared::storage`]).
+//! and counts the rows not written (see [`runtime::storage`]).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use shared::{Diagnosis, LogStats, LogThread, RotatingLog, StorageConfig};
+use runtime::{LogStats, LogThread, RotatingLog, StorageConfig};
+use shared::Diagnosis;
 
 use crate::error::LogError;
 use crate::fmt::{push_class, push_fixed, push_int, push_prob, push_r2};
@@ -57,9 +58,9 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
         push_fixed(buf, motor_time_s, 3);
     }
     buf.push(b',');
-    push_fixed(buf, d.r_ohm, 6);
+    push_fixed(buf, d.motor.r_ohm, 6);
     buf.push(b',');
-    push_fixed(buf, d.ke_v_per_rpm, 8);
+    push_fixed(buf, d.motor.ke_v_per_rpm, 8);
     buf.push(b',');
     push_class(buf, d.reported_class);
     for i in 0..n_classes {
@@ -85,7 +86,7 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
     buf.push(b',');
     buf.extend_from_slice(d.state().as_str().as_bytes());
     // the change state and how sure the estimate is (empty where unknown)
-    for v in [d.r20_norm_ohm, d.i_mean_a, d.winding_c] {
+    for v in [d.motor.r20_norm_ohm, d.motor.i_mean_a, d.motor.winding_c] {
         push_num(buf, v, 5);
     }
     for k in 0..2 {
@@ -93,13 +94,13 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
         push_num(buf, d.feature_sd[k], 6);
     }
     buf.push(b',');
-    if d.since_change != u64::MAX {
-        push_fixed(buf, d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S, 2);
+    if d.motor.since_change != u64::MAX {
+        push_fixed(buf, d.motor.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S, 2);
     }
     buf.push(b',');
     push_int(buf, d.changes);
     buf.push(b',');
-    push_fixed(buf, d.change_level[0].max(d.change_level[1]), 3);
+    push_fixed(buf, d.motor.change_level[0].max(d.motor.change_level[1]), 3);
     buf.push(b'\n');
 }
 
@@ -231,8 +232,7 @@ mod tests {
                 diagnosis_published_ns: 1_000_000_000 + seq * 20_000_000 + 6_500_000,
                 ..Stamps::default()
             },
-            r_ohm: 2.18,
-            ke_v_per_rpm: 0.0295,
+            motor: shared::MotorState { r_ohm: 2.18, ke_v_per_rpm: 0.0295, ..Default::default() },
             n_classes: 5,
             reported_class: reported,
             instant_class: 0,
@@ -294,8 +294,13 @@ mod tests {
         if motor_time_s.is_finite() {
             let _ = write!(buf, "{motor_time_s:.3}");
         }
-        let _ =
-            write!(buf, ",{:.6},{:.8},{}", d.r_ohm, d.ke_v_per_rpm, class_label(d.reported_class));
+        let _ = write!(
+            buf,
+            ",{:.6},{:.8},{}",
+            d.motor.r_ohm,
+            d.motor.ke_v_per_rpm,
+            class_label(d.reported_class)
+        );
         for i in 0..n_classes {
             buf.push(b',');
             if i < n {
@@ -323,7 +328,7 @@ mod tests {
                 let _ = write!(buf, "{v:.decimals$}");
             }
         };
-        for v in [d.r20_norm_ohm, d.i_mean_a, d.winding_c] {
+        for v in [d.motor.r20_norm_ohm, d.motor.i_mean_a, d.motor.winding_c] {
             num(buf, v, 5);
         }
         for k in 0..2 {
@@ -331,11 +336,19 @@ mod tests {
             num(buf, d.feature_sd[k], 6);
         }
         buf.push(b',');
-        if d.since_change != u64::MAX {
-            let _ =
-                write!(buf, "{:.2}", d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S);
+        if d.motor.since_change != u64::MAX {
+            let _ = write!(
+                buf,
+                "{:.2}",
+                d.motor.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S
+            );
         }
-        let _ = writeln!(buf, ",{},{:.3}", d.changes, d.change_level[0].max(d.change_level[1]));
+        let _ = writeln!(
+            buf,
+            ",{},{:.3}",
+            d.changes,
+            d.motor.change_level[0].max(d.motor.change_level[1])
+        );
     }
 
     fn any_f64() -> impl proptest::strategy::Strategy<Value = f64> {
@@ -373,19 +386,13 @@ mod tests {
         ) {
             let mut d = Diagnosis {
                 seq,
-                r_ohm: r,
-                ke_v_per_rpm: ke,
+                motor: shared::MotorState { r_ohm: r, ke_v_per_rpm: ke, r20_norm_ohm: rest[0], i_mean_a: rest[1], winding_c: rest[2], change_level: [rest[7], rest[8]], since_change: if since_change % 3 == 0 { u64::MAX } else { since_change % 1_000_000_000 }, ..Default::default() },
                 n_classes,
                 reported_class: reported,
                 instant_class: instant,
                 state,
-                r20_norm_ohm: rest[0],
-                i_mean_a: rest[1],
-                winding_c: rest[2],
                 features: [rest[3], rest[4]],
                 feature_sd: [rest[5], rest[6]],
-                change_level: [rest[7], rest[8]],
-                since_change: if since_change % 3 == 0 { u64::MAX } else { since_change % 1_000_000_000 },
                 changes,
                 ..Diagnosis::default()
             };

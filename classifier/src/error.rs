@@ -161,7 +161,7 @@ pub enum LogError {
     },
     /// The log cannot be opened (a wrong path, not a full disk).
     #[error(transparent)]
-    Open(shared::storage::LogOpenError),
+    Open(runtime::storage::LogOpenError),
 }
 
 /// The classifier process cannot start or go on.
@@ -178,7 +178,7 @@ pub enum RunError {
     Log(#[from] LogError),
     /// Another classifier runs this instance.
     #[error(transparent)]
-    Lock(#[from] shared::LockError),
+    Lock(#[from] runtime::LockError),
     /// The terminal could not be set up for the dashboard.
     #[error("terminal: {0}; use --screen plain or --screen off")]
     Terminal(std::io::Error),

@@ -1,5 +1,5 @@
 //! `latency.hlog`: the instance's latency histograms, one interval a
-//! second, written by [`shared::hlog::Hlog`] on a thread of their own.
+//! second, written by [`runtime::hlog::Hlog`] on a thread of their own.
 //!
 //! Serialising and compressing an interval takes about a millisecond (the
 //! deflate state is set up afresh for each histogram inside
@@ -16,9 +16,9 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
-use shared::StorageConfig;
-use shared::hlog::Hlog;
-use shared::storage::LogOpenError;
+use runtime::StorageConfig;
+use runtime::hlog::Hlog;
+use runtime::storage::LogOpenError;
 
 /// One interval for the writer.
 struct Interval {
@@ -150,7 +150,7 @@ mod tests {
     #[test]
     fn intervals_handed_over_are_written_and_the_sets_take_turns() {
         let dir = tempfile::tempdir().unwrap();
-        let mut latency = shared::latency::Latency::new(20_000_000);
+        let mut latency = runtime::latency::Latency::new(20_000_000);
         let path = dir.path().join("latency.hlog");
         let mut sut =
             LatencyLog::open(&path, StorageConfig::default(), dir.path(), &latency.interval, 0)
@@ -158,7 +158,7 @@ mod tests {
         let mut written = 0;
         for k in 0..5u64 {
             let mut st = [1_000u64; 7];
-            st[shared::latency::E2E] = 6_000_000 + k;
+            st[runtime::latency::E2E] = 6_000_000 + k;
             latency.record(&st);
             // the writer may still hold the other set: then this one is skipped
             for _ in 0..200 {

@@ -115,8 +115,8 @@ static BRIDGE: Iceoryx2ToTracing = Iceoryx2ToTracing;
 pub fn init(to_ring: bool) -> Option<LogRing> {
     let ring = to_ring.then(|| LogRing::new(200));
     let ok = match &ring {
-        Some(r) => shared::logging::init_to("info", r.clone(), false),
-        None => shared::logging::init_to(
+        Some(r) => runtime::logging::init_to("info", r.clone(), false),
+        None => runtime::logging::init_to(
             "info",
             std::io::stderr,
             std::io::IsTerminal::is_terminal(&std::io::stderr()),

@@ -22,17 +22,17 @@ struct Cli {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// The command line of the live classifier, as `shared::args` describes it.
+    /// The command line of the live classifier, as `runtime::args` describes it.
     #[command(flatten)]
-    a: shared::args::ClassifierArgs,
+    a: runtime::args::ClassifierArgs,
 }
 
-fn screen_mode(s: shared::args::Screen) -> ScreenMode {
+fn screen_mode(s: runtime::args::Screen) -> ScreenMode {
     match s {
-        shared::args::Screen::Auto => ScreenMode::Auto,
-        shared::args::Screen::Tui => ScreenMode::Tui,
-        shared::args::Screen::Plain => ScreenMode::Plain,
-        shared::args::Screen::Off => ScreenMode::Off,
+        runtime::args::Screen::Auto => ScreenMode::Auto,
+        runtime::args::Screen::Tui => ScreenMode::Tui,
+        runtime::args::Screen::Plain => ScreenMode::Plain,
+        runtime::args::Screen::Off => ScreenMode::Off,
     }
 }
 
@@ -177,7 +177,7 @@ fn real_main(cli: Cli) -> Result<()> {
         }
         Some(Command::Watch { instance, config }) => {
             shared::ipc::validate_instance(&instance)?;
-            let file = shared::config::load_for(&instance, config.as_deref())?;
+            let file = runtime::config::load_for(&instance, config.as_deref())?;
             let table: ClassifierConfig = file.table("classifier")?;
             let config_dir = file.files().last().and_then(|p| p.parent()).map(|p| p.to_owned());
             let overrides = Overrides { screen: Some(ScreenMode::Tui), ..Overrides::default() };
@@ -204,7 +204,7 @@ fn real_main(cli: Cli) -> Result<()> {
 fn serve(args: RunArgs) -> Result<()> {
     let args = args.a;
     shared::ipc::validate_instance(&args.common.instance)?;
-    let file = shared::config::load_for(&args.common.instance, args.common.config.as_deref())?;
+    let file = runtime::config::load_for(&args.common.instance, args.common.config.as_deref())?;
     let table: ClassifierConfig = file.table("classifier")?;
     table.realtime.validate("classifier.realtime")?;
     // A relative model or log path is relative to the last file read.
@@ -220,7 +220,7 @@ fn serve(args: RunArgs) -> Result<()> {
     let storage = file.storage()?;
     let period_ms = file.period_ms()?;
     let state_dir =
-        shared::state::resolve(&args.common.instance, args.common.state_dir.as_deref())?;
+        runtime::state::resolve(&args.common.instance, args.common.state_dir.as_deref())?;
     // Everything that can be wrong with the inputs fails here, before any log line.
     let mut settings = Settings::resolve(
         &args.common.instance,

@@ -102,12 +102,12 @@ impl Feature {
     /// Its value and the estimate's variance of it in `e`.
     pub fn of(self, e: &shared::Estimate) -> (f64, f64) {
         match self {
-            Self::R => (e.r_ohm, e.r_var),
-            Self::Ke => (e.ke_v_per_rpm, e.ke_var),
+            Self::R => (e.motor.r_ohm, e.r_var),
+            Self::Ke => (e.motor.ke_v_per_rpm, e.ke_var),
             Self::RNorm => (e.r_norm_ohm, e.r_norm_var),
             Self::R20 => (e.r20_ohm, e.r20_var),
-            Self::R20Norm => (e.r20_norm_ohm, e.r20_norm_var),
-            Self::IMean => (e.i_mean_a, e.i_mean_var),
+            Self::R20Norm => (e.motor.r20_norm_ohm, e.r20_norm_var),
+            Self::IMean => (e.motor.i_mean_a, e.i_mean_var),
         }
     }
 }
@@ -437,9 +437,8 @@ impl Model {
     /// features; R̂ stands for `r_norm_ohm` too).
     pub fn classify(&self, r_ohm: f64, ke_v_per_rpm: f64) -> Classification {
         let e = shared::Estimate {
-            r_ohm,
+            motor: shared::MotorState { r_ohm, ke_v_per_rpm, ..shared::MotorState::default() },
             r_norm_ohm: r_ohm,
-            ke_v_per_rpm,
             ..shared::Estimate::default()
         };
         let (x, _) = self.features_of(&e);

@@ -20,10 +20,11 @@ use std::sync::{Arc, Mutex};
 
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use shared::latency::Latency;
+use runtime::InstanceLock;
+use runtime::latency::Latency;
 use shared::{
-    CLASS_NONE, Delivery, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Inlet,
-    InstanceLock, IpcError, LatencySummary, LinkHealth, MAX_CLASSES, Outlet, Stats, Topic,
+    CLASS_NONE, Delivery, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Inlet, IpcError,
+    LatencySummary, LinkHealth, MAX_CLASSES, Outlet, Stats, topic,
 };
 use tracing::{debug, error, info, trace, warn};
 
@@ -53,9 +54,9 @@ const SECOND_NS: u64 = 1_000_000_000;
 /// Estimates diagnosed per wake before the loop looks at the shutdown flag:
 /// the subscriber's buffer.
 const BATCH: usize = shared::ipc::SUBSCRIBER_BUFFER;
-/// Stages the classifier records: all of [`shared::latency::STAGES`] but the
+/// Stages the classifier records: all of [`runtime::latency::STAGES`] but the
 /// last (the hop to a launcher, which only the launcher sees).
-const STAGES: usize = shared::latency::STAGES.len() - 1;
+const STAGES: usize = runtime::latency::STAGES.len() - 1;
 
 /// Where the classifier's messages go.
 pub trait Outputs {
@@ -230,7 +231,7 @@ impl<O: Outputs> Classifier<O> {
             }
         }
         self.last_seq = Some(e.seq);
-        if !(e.r_ohm.is_finite() && e.ke_v_per_rpm.is_finite()) {
+        if !(e.motor.r_ohm.is_finite() && e.motor.ke_v_per_rpm.is_finite()) {
             c.nonfinite += 1;
         }
         self.estimator = e.counters;
@@ -311,13 +312,7 @@ impl<O: Outputs> Classifier<O> {
             state: DiagnosisState::Changing as u8,
             period_ms: self.period_ms,
             posterior: f64::NAN,
-            r_ohm: f64::NAN,
-            ke_v_per_rpm: f64::NAN,
-            r20_norm_ohm: f64::NAN,
-            i_mean_a: f64::NAN,
-            winding_c: f64::NAN,
-            change_level: [f64::NAN; 2],
-            since_change: u64::MAX,
+            motor: shared::MotorState::UNKNOWN,
             last_diagnosis_ns: self.last_diagnosis_ns,
             diagnoses: self.published,
             seq_gaps: c.seq_gaps,
@@ -336,13 +331,13 @@ impl<O: Outputs> Classifier<O> {
             s.reported_class = d.reported_class;
             s.instant_class = d.instant_class;
             s.state = d.state;
-            s.r_ohm = d.r_ohm;
-            s.ke_v_per_rpm = d.ke_v_per_rpm;
-            s.r20_norm_ohm = d.r20_norm_ohm;
-            s.i_mean_a = d.i_mean_a;
-            s.winding_c = d.winding_c;
-            s.change_level = d.change_level;
-            s.since_change = d.since_change;
+            s.motor.r_ohm = d.motor.r_ohm;
+            s.motor.ke_v_per_rpm = d.motor.ke_v_per_rpm;
+            s.motor.r20_norm_ohm = d.motor.r20_norm_ohm;
+            s.motor.i_mean_a = d.motor.i_mean_a;
+            s.motor.winding_c = d.motor.winding_c;
+            s.motor.change_level = d.motor.change_level;
+            s.motor.since_change = d.motor.since_change;
             s.changes = d.changes;
             s.last_seq = d.seq;
             if self.published > 0 {
@@ -432,7 +427,7 @@ impl<O: Outputs> Classifier<O> {
         }
         if !heartbeat {
             // Recorded after the send, so as not to delay it; the stamp is the same.
-            let stages = shared::latency::stage_ns(&d.stamps, d.stamps.sample_ns, 0);
+            let stages = runtime::latency::stage_ns(&d.stamps, d.stamps.sample_ns, 0);
             self.latency.record(&stages[..STAGES]);
             self.last_diagnosis_ns = d.stamps.diagnosis_published_ns;
         }
@@ -468,7 +463,7 @@ impl<O: Outputs> Classifier<O> {
                 class_text(&self.class_names, d.reported_class),
                 class_text(&self.class_names, self.last_reported),
                 d.seq,
-                d.r_ohm,
+                d.motor.r_ohm,
                 state.as_str()
             );
             self.last_reported = d.reported_class;
@@ -480,7 +475,7 @@ impl<O: Outputs> Classifier<O> {
         }
         trace!(
             seq = d.seq,
-            r_ohm = d.r_ohm,
+            r_ohm = d.motor.r_ohm,
             instant = d.instant_class,
             reported = d.reported_class,
             "diagnosis"
@@ -594,11 +589,11 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     shared::shutdown::install().map_err(RunError::Signals)?;
     let model = &settings.model;
     let node = shared::ipc::node("classifier")?;
-    let estimates = Inlet::<Estimate>::open(&node, instance, Topic::Estimates)?;
-    let link = Inlet::<LinkHealth>::open(&node, instance, Topic::Link)?;
+    let estimates = Inlet::<Estimate>::open(&node, instance, topic::ESTIMATES)?;
+    let link = Inlet::<LinkHealth>::open(&node, instance, topic::LINK)?;
     let outlets = Outlets {
-        diagnosis: Outlet::open(&node, instance, Topic::Diagnosis, settings.delivery)?,
-        stats: Outlet::open(&node, instance, Topic::Stats, Delivery::RealTime)?,
+        diagnosis: Outlet::open(&node, instance, topic::DIAGNOSIS, settings.delivery)?,
+        stats: Outlet::open(&node, instance, topic::STATS, Delivery::RealTime)?,
     };
     let output = match settings.screen {
         ScreenMode::Tui => Some(Output::Tui(Box::new(Tui::enter().map_err(RunError::Terminal)?))),
@@ -643,8 +638,8 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
     for w in settings.realtime.apply() {
         warn!("{w}");
     }
-    let mut watchdog = shared::supervisor::Watchdog::from_env();
-    shared::supervisor::ready(&format!("fdi/{instance}/estimates → fdi/{instance}/diagnosis"));
+    let mut watchdog = runtime::supervisor::Watchdog::from_env();
+    runtime::supervisor::ready(&format!("fdi/{instance}/estimates → fdi/{instance}/diagnosis"));
     info!(
         "classifier {instance}: model {} ({} classes on {}), unknown past r² {:.3}, hold {} estimates; fdi/{instance}/estimates → fdi/{instance}/diagnosis ({:?}), fdi/{instance}/stats",
         model.name(),
@@ -712,7 +707,7 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
             (None, Ok(_)) => None,
         };
         if let Some(e) = failed {
-            shared::supervisor::stopping();
+            runtime::supervisor::stopping();
             if let Some(s) = screen {
                 s.stop(Duration::from_secs(2));
             }
@@ -720,7 +715,7 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
             return Err(e);
         }
     }
-    shared::supervisor::stopping();
+    runtime::supervisor::stopping();
     if let Some(s) = screen {
         s.stop(Duration::from_secs(2));
     }

@@ -14,13 +14,13 @@
 //! `model` is the FNV-1a 64 of the model's TOML ([`model_identity`]): a
 //! state made with another model, or for another instance, is not used
 //! (one warning, a cold start). Written atomically
-//! ([`shared::storage::write_atomic`]) by the log thread.
+//! ([`runtime::storage::write_atomic`]) by the log thread.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
+use runtime::storage::fnv1a64;
 use shared::CLASS_NONE;
-use shared::storage::fnv1a64;
 
 use crate::model::Model;
 
@@ -109,7 +109,7 @@ impl WarmState {
     /// Saves it atomically at `path`; a failure is a warning (the next
     /// change tries again).
     pub fn save(&self, path: &Path) {
-        if let Err((op, e)) = shared::storage::write_atomic(path, self.encode().as_bytes()) {
+        if let Err((op, e)) = runtime::storage::write_atomic(path, self.encode().as_bytes()) {
             tracing::warn!(
                 "classifier state {}: cannot {op} it ({e}); a restart will start cold",
                 path.display()

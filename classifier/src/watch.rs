@@ -10,7 +10,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use shared::{Diagnosis, Inlet, LinkHealth, Topic};
+use shared::{Diagnosis, Inlet, LinkHealth, topic};
 
 use crate::config::Settings;
 use crate::error::RunError;
@@ -24,8 +24,8 @@ pub fn run(settings: &Settings) -> Result<(), RunError> {
     let instance = settings.instance.as_str();
     shared::shutdown::install().map_err(RunError::Signals)?;
     let node = shared::ipc::node("classifier-watch")?;
-    let diagnosis = Inlet::<Diagnosis>::open_existing(&node, instance, Topic::Diagnosis)?;
-    let link = Inlet::<LinkHealth>::open_existing(&node, instance, Topic::Link).ok();
+    let diagnosis = Inlet::<Diagnosis>::open_existing(&node, instance, topic::DIAGNOSIS)?;
+    let link = Inlet::<LinkHealth>::open_existing(&node, instance, topic::LINK).ok();
     let monitor = Arc::new(Mutex::new(Monitor::new(
         instance,
         &settings.model,

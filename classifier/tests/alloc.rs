@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use classifier::{
     Classifier, ClassifierConfig, Model, Monitor, Outputs, Overrides, ScreenMode, Settings,
 };
-use shared::alloc_count::{Counting, allocations_in};
+use fdi_testkit::alloc_count::{Counting, allocations_in};
 use shared::{Diagnosis, Estimate, IpcError, Stamps, Stats};
 
 #[global_allocator]
@@ -64,12 +64,15 @@ fn steady_state_path_allocates_nothing() {
                 estimate_published_ns: sample_ns + 6_000_000,
                 ..Stamps::default()
             },
-            r_ohm: r,
+            motor: shared::MotorState {
+                r_ohm: r,
+                since_change: k % 500,
+                ke_v_per_rpm: 0.0295,
+                ..Default::default()
+            },
             // the predictive density's path (Σᵢ + P̂), and detected changes
             r_norm_ohm: r,
             r_norm_var: 1e-4 / (1 + k % 500) as f64,
-            since_change: k % 500,
-            ke_v_per_rpm: 0.0295,
             updated: 1,
             ..Estimate::default()
         };

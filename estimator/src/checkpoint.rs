@@ -156,7 +156,7 @@ pub struct Checkpoint<const N: usize> {
     pub winding_c: Option<f64>,
 }
 
-use shared::storage::fnv1a64;
+use runtime::storage::fnv1a64;
 
 fn write_values<'a>(out: &mut String, key: &str, values: impl Iterator<Item = &'a f64>) {
     out.push_str(key);
@@ -340,11 +340,11 @@ impl<const N: usize> Checkpoint<N> {
     }
 }
 
-pub use shared::storage::temporary_path;
+pub use runtime::storage::temporary_path;
 
-/// Writes `bytes` over `path` atomically ([`shared::storage::write_atomic`]).
+/// Writes `bytes` over `path` atomically ([`runtime::storage::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    shared::storage::write_atomic(path, bytes).map_err(|(op, source)| CheckpointError::Io {
+    runtime::storage::write_atomic(path, bytes).map_err(|(op, source)| CheckpointError::Io {
         path: path.to_owned(),
         op,
         source,

@@ -1,4 +1,4 @@
-//! The estimator's tables of the one config file (`shared::ConfigFile`):
+//! The estimator's tables of the one config file (`runtime::ConfigFile`):
 //! `[estimator]` ([`EstimatorConfig`], with `[estimator.realtime]`) and
 //! `[motor]` ([`MotorConfig`]); and `[scaling]`, whose factors a checkpoint
 //! records (a checkpoint made under other scaling is not resumed).
@@ -48,8 +48,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use nalgebra::Vector2;
+use runtime::{ConfigError, ConfigFile, Realtime};
 use serde::{Deserialize, Serialize};
-use shared::{ConfigError, ConfigFile, Realtime};
 
 use crate::change::DetectorSettings;
 use crate::gate::GateSettings;

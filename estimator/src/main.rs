@@ -13,9 +13,9 @@ use shared::Delivery;
 #[derive(Debug, Parser)]
 #[command(name = "estimator", version, args_conflicts_with_subcommands = true)]
 struct Cli {
-    /// The command line of the live estimator, as `shared::args` describes it.
+    /// The command line of the live estimator, as `runtime::args` describes it.
     #[command(flatten)]
-    a: shared::args::EstimatorArgs,
+    a: runtime::args::EstimatorArgs,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -37,7 +37,7 @@ fn load_config(
     instance: &str,
     path: Option<&std::path::Path>,
 ) -> anyhow::Result<estimator::Config> {
-    let file = shared::config::load_for(instance, path)?;
+    let file = runtime::config::load_for(instance, path)?;
     Ok(estimator::Config::from_file(&file)?)
 }
 
@@ -80,7 +80,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 Some(path) => Some(std::path::absolute(&path)?),
                 None => {
                     let dir =
-                        shared::state::resolve(&opts.instance, cli.a.common.state_dir.as_deref())?;
+                        runtime::state::resolve(&opts.instance, cli.a.common.state_dir.as_deref())?;
                     Some(match opts.checkpoint.take() {
                         Some(p) => dir.join(p),
                         None => dir.join("estimator.ckpt"),
@@ -97,7 +97,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn init_logging() {
-    shared::logging::init("info");
+    runtime::logging::init("info");
 }
 
 fn one_line(s: &str) -> String {
@@ -105,7 +105,7 @@ fn one_line(s: &str) -> String {
 }
 
 fn main() -> ExitCode {
-    let cli: Cli = shared::args::parse_or_exit("estimator");
+    let cli: Cli = runtime::args::parse_or_exit("estimator");
     init_logging();
     match real_main(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -362,8 +362,8 @@ impl MotorEstimator {
         let theta = self.rls.theta();
         let p = self.rls.covariance();
         let coil = self.coil_hot();
-        e.r_ohm = coil + theta[0];
-        e.ke_v_per_rpm = theta[1];
+        e.motor.r_ohm = coil + theta[0];
+        e.motor.ke_v_per_rpm = theta[1];
         e.p_diag = [p[(0, 0)], p[(1, 1)]];
         e.counters = self.counters;
         // Cov θ̂ = σ² P for the noise variance σ² of the innovations (not
@@ -375,8 +375,9 @@ impl MotorEstimator {
         // its variance to first order in both
         let ke = theta[1];
         let norm = self.model.ke_nominal_v_per_rpm / ke;
-        e.r_norm_ohm = e.r_ohm * norm;
-        e.r_norm_var = norm * norm * (e.r_var + e.r_ohm * e.r_ohm * e.ke_var / (ke * ke));
+        e.r_norm_ohm = e.motor.r_ohm * norm;
+        e.r_norm_var =
+            norm * norm * (e.r_var + e.motor.r_ohm * e.motor.r_ohm * e.ke_var / (ke * ke));
         // at 20 °C: the coil's R₂₀ plus the excess (which does not heat);
         // none until the winding's starting temperature is known
         match (&self.thermal, self.thermal_start) {
@@ -384,24 +385,25 @@ impl MotorEstimator {
                 let r20 = t.coil_r20_ohm();
                 e.r20_ohm = r20 + theta[0];
                 e.r20_var = e.r_var;
-                e.r20_norm_ohm = r20 + (e.r_norm_ohm - coil);
+                e.motor.r20_norm_ohm = r20 + (e.r_norm_ohm - coil);
                 e.r20_norm_var = e.r_norm_var;
-                e.winding_c = t.winding_c();
+                e.motor.winding_c = t.winding_c();
             }
             _ => {
                 e.r20_ohm = f64::NAN;
                 e.r20_var = f64::NAN;
-                e.r20_norm_ohm = f64::NAN;
+                e.motor.r20_norm_ohm = f64::NAN;
                 e.r20_norm_var = f64::NAN;
-                e.winding_c = f64::NAN;
+                e.motor.winding_c = f64::NAN;
             }
         }
-        e.i_mean_a = self.load.theta()[0];
+        e.motor.i_mean_a = self.load.theta()[0];
         e.i_mean_var =
             known_variance(self.load_change.innovations()) * self.load.covariance()[(0, 0)];
         e.noise_sd_v = sigma2.sqrt();
-        e.change_level = [self.electrical_change.level(), self.load_change.level()];
-        e.since_change = self.electrical_change.since_change().min(self.load_change.since_change());
+        e.motor.change_level = [self.electrical_change.level(), self.load_change.level()];
+        e.motor.since_change =
+            self.electrical_change.since_change().min(self.load_change.since_change());
     }
 
     /// Counts a period whose frame did not arrive by its deadline.
@@ -557,7 +559,10 @@ mod tests {
             sut.step(obs(k, pwm, ibar));
         }
         let e = sut.step(obs(20_000, 0.5, 1.0));
-        assert!((e.r_ohm - 2.2).abs() < 1e-6 && (e.ke_v_per_rpm - 0.04).abs() < 1e-8, "{e:?}");
+        assert!(
+            (e.motor.r_ohm - 2.2).abs() < 1e-6 && (e.motor.ke_v_per_rpm - 0.04).abs() < 1e-8,
+            "{e:?}"
+        );
         assert_eq!(e.updated, 1);
         assert!(e.prediction_error_v.abs() < 1e-6);
         assert_eq!(e.counters.frames, 20_001);

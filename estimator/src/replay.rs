@@ -261,17 +261,22 @@ pub fn replay<R: Read, W: Write>(
         // ryu / itoa: shortest round-trip text, several times faster than `{}`
         row.clear();
         row.push_field(ints.format(e.seq).as_bytes());
-        for v in
-            [e.r_ohm, e.ke_v_per_rpm, e.p_diag[0], e.p_diag[1], e.prediction_error_v, e.excitation]
-        {
+        for v in [
+            e.motor.r_ohm,
+            e.motor.ke_v_per_rpm,
+            e.p_diag[0],
+            e.p_diag[1],
+            e.prediction_error_v,
+            e.excitation,
+        ] {
             row.push_field(floats.format(v).as_bytes());
         }
         row.push_field(if e.updated != 0 { b"1" } else { b"0" });
         for v in [
             e.r20_ohm,
-            e.r20_norm_ohm,
-            e.i_mean_a,
-            e.winding_c,
+            e.motor.r20_norm_ohm,
+            e.motor.i_mean_a,
+            e.motor.winding_c,
             e.r_var,
             e.r20_var,
             e.r20_norm_var,
@@ -281,7 +286,7 @@ pub fn replay<R: Read, W: Write>(
             row.push_field(floats.format(v).as_bytes());
         }
         // none before the first change
-        match e.since_change {
+        match e.motor.since_change {
             u64::MAX => row.push_field(b""),
             n => row.push_field(ints.format(n).as_bytes()),
         }

@@ -22,9 +22,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
-use shared::{
-    Delivery, Estimate, EstimatorCounters, Frame, Inlet, IpcError, Outlet, Realtime, Topic,
-};
+use runtime::Realtime;
+use shared::{Delivery, Estimate, EstimatorCounters, Frame, Inlet, IpcError, Outlet, topic};
 
 use crate::checkpoint::{Checkpoint, CheckpointError, CheckpointWriter, Identity};
 use crate::config::Config;
@@ -107,7 +106,7 @@ pub enum RunError {
     FinalCheckpoint(CheckpointError),
     /// Another estimator runs this instance.
     #[error(transparent)]
-    Lock(#[from] shared::LockError),
+    Lock(#[from] runtime::LockError),
 }
 
 /// What a run did.
@@ -342,7 +341,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     opts.config.validate()?;
     let timing = opts.config.timing()?;
     // One estimator per instance, before anything is read or published.
-    let _lock = shared::InstanceLock::acquire(&opts.instance, "estimator")?;
+    let _lock = runtime::InstanceLock::acquire(&opts.instance, "estimator")?;
     shared::shutdown::install()
         .map_err(|source| RunError::Setup { what: "install the SIGINT/SIGTERM handler", source })?;
     install_reset_signal()
@@ -370,16 +369,16 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     };
 
     let node = shared::ipc::node("estimator")?;
-    let inlet = Inlet::<Frame>::open(&node, &opts.instance, Topic::Frames)?;
-    let outlet = Outlet::<Estimate>::open(&node, &opts.instance, Topic::Estimates, opts.delivery)?;
+    let inlet = Inlet::<Frame>::open(&node, &opts.instance, topic::FRAMES)?;
+    let outlet = Outlet::<Estimate>::open(&node, &opts.instance, topic::ESTIMATES, opts.delivery)?;
     let deadline = timing.period + timing.deadline_tolerance;
     let mut wait = FrameWait::new(inlet.listener(), deadline);
 
     // Last, from this thread: the checkpoint thread is already running and
     // keeps normal priority; the ports and segments are mapped.
     apply_realtime(&opts.config.estimator.realtime);
-    let mut watchdog = shared::supervisor::Watchdog::from_env();
-    shared::supervisor::ready(&format!("{} → {}", inlet.name(), outlet.name()));
+    let mut watchdog = runtime::supervisor::Watchdog::from_env();
+    runtime::supervisor::ready(&format!("{} → {}", inlet.name(), outlet.name()));
     tracing::info!(
         instance = %opts.instance,
         frames = inlet.name(),
@@ -432,6 +431,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         session.on_tick(shared::monotonic_ns(), &mut out);
     }
 
-    shared::supervisor::stopping();
+    runtime::supervisor::stopping();
     session.shutdown(shared::shutdown::signal(), &mut out).map_err(RunError::FinalCheckpoint)
 }

@@ -13,7 +13,7 @@ use std::path::Path;
 
 use estimator::{Checkpoint, Identity, MotorEstimator, Observation};
 use libfuzzer_sys::fuzz_target;
-use shared::storage::fnv1a64;
+use runtime::storage::fnv1a64;
 
 fn same_number(a: f64, b: f64) -> bool {
     a == b || (a.is_nan() && b.is_nan())

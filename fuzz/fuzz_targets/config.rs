@@ -1,4 +1,4 @@
-//! The one config file: `shared::ConfigFile::parse`, then every table taken
+//! The one config file: `runtime::ConfigFile::parse`, then every table taken
 //! out with its real type and checked as the processes do.
 //!
 //! - `[link]` → `acquisition::master::LinkConfig`, `.validate()`
@@ -10,7 +10,7 @@
 //! - `[classifier]` → `classifier::ClassifierConfig`, `Settings::resolve`
 //!   (with the model forced to the built-in `paper`: the fuzzer must not
 //!   open files it names)
-//! - `[storage]` → `shared::StorageConfig`, `.validate()`
+//! - `[storage]` → `runtime::StorageConfig`, `.validate()`
 //!
 //! `[board_sim]` has no type: board-sim takes its settings from the command
 //! line only, so the table is accepted by `ConfigFile::parse` and read by no one.
@@ -22,7 +22,8 @@ use acquisition::master::LinkConfig;
 use classifier::{ClassifierConfig, Overrides, Settings};
 use estimator::{Checkpoint, MotorEstimator, Observation, RunOptions};
 use libfuzzer_sys::fuzz_target;
-use shared::{ConfigFile, RawFrame, Scaling, StorageConfig};
+use shared::{RawFrame, Scaling};
+use runtime::{ConfigFile, StorageConfig};
 
 fn scaling(s: &Scaling) {
     if s.validate().is_err() {

@@ -25,8 +25,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use runtime::ConfigFile;
 use serde::Deserialize;
-use shared::ConfigFile;
 
 /// The `[mqtt]` table as written (every key optional; unknown keys are errors).
 #[derive(Debug, Clone, Default, PartialEq, Eq, Deserialize)]
@@ -144,7 +144,7 @@ pub struct Settings {
 pub enum SetupError {
     /// The config files themselves (TOML, unknown table or key).
     #[error(transparent)]
-    Config(#[from] shared::ConfigError),
+    Config(#[from] runtime::ConfigError),
     /// A combination of keys that does not work.
     #[error("[mqtt] in {file}: {message}")]
     Invalid {
@@ -182,13 +182,13 @@ pub enum SetupError {
 }
 
 /// The `[mqtt]` table of `file`.
-pub fn table(file: &ConfigFile) -> Result<MqttTable, shared::ConfigError> {
+pub fn table(file: &ConfigFile) -> Result<MqttTable, runtime::ConfigError> {
     file.table("mqtt")
 }
 
 /// Whether `file` links its instance to the plant (`[mqtt] host` is set):
 /// what the launcher asks before it starts a plant-link.
-pub fn is_configured(file: &ConfigFile) -> Result<bool, shared::ConfigError> {
+pub fn is_configured(file: &ConfigFile) -> Result<bool, runtime::ConfigError> {
     Ok(table(file)?.host.is_some_and(|h| !h.trim().is_empty()))
 }
 

@@ -10,9 +10,9 @@ use clap::Parser;
 #[derive(Debug, Parser)]
 #[command(name = "plant-link", version)]
 struct Cli {
-    /// The command line of the plant link, as `shared::args` describes it.
+    /// The command line of the plant link, as `runtime::args` describes it.
     #[command(flatten)]
-    a: shared::args::PlantLinkArgs,
+    a: runtime::args::PlantLinkArgs,
 }
 
 fn one_line(s: &str) -> String {
@@ -22,7 +22,7 @@ fn one_line(s: &str) -> String {
 fn real_main(cli: Cli) -> anyhow::Result<()> {
     let common = cli.a.common;
     shared::ipc::validate_instance(&common.instance)?;
-    let file = shared::config::load_for(&common.instance, common.config.as_deref())?;
+    let file = runtime::config::load_for(&common.instance, common.config.as_deref())?;
     if !plant_link::is_configured(&file)? {
         // Not an error: the unit is part of every instance's target, and an
         // instance without a broker has nothing to publish.
@@ -32,12 +32,12 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             common.instance,
             if files.is_empty() { "no config file".to_owned() } else { files.join(", ") }
         );
-        shared::supervisor::ready("no [mqtt] host: nothing to publish");
-        shared::supervisor::stopping();
+        runtime::supervisor::ready("no [mqtt] host: nothing to publish");
+        runtime::supervisor::stopping();
         return Ok(());
     }
     let settings = plant_link::Settings::resolve(&common.instance, &file)?;
-    let state_dir = shared::state::resolve(&common.instance, common.state_dir.as_deref())?;
+    let state_dir = runtime::state::resolve(&common.instance, common.state_dir.as_deref())?;
     // Every file and the host name are checked before anything starts.
     let connect = plant_link::Connect::prepare(&settings)?;
     plant_link::run(&settings, connect, &state_dir)?;
@@ -45,8 +45,8 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    let cli: Cli = shared::args::parse_or_exit("plant-link");
-    shared::logging::init("info");
+    let cli: Cli = runtime::args::parse_or_exit("plant-link");
+    runtime::logging::init("info");
     match real_main(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -146,8 +146,8 @@ impl Reporter {
     fn values(&self) -> (f64, f64, Option<f64>) {
         match &self.latest {
             Some((d, _)) => (
-                d.r_ohm,
-                d.ke_v_per_rpm,
+                d.motor.r_ohm,
+                d.motor.ke_v_per_rpm,
                 // Rounded to the µs: 1999 × 0.02 is 39.98, not 39.980000000000004.
                 (!d.is_heartbeat() && !self.silent)
                     .then_some((d.seq as f64 * self.period_s * 1e6).round() / 1e6),
@@ -200,7 +200,7 @@ mod tests {
             reported_class: class,
             state: state as u8,
             n_classes: 2,
-            r_ohm: 2.2,
+            motor: shared::MotorState { r_ohm: 2.2, ..Default::default() },
             ..Diagnosis::default()
         };
         d.stamps.sample_ns = 1 + seq;

@@ -20,7 +20,8 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::time::{Duration, SystemTime};
 
 use rumqttc::Client;
-use shared::{Diagnosis, Inlet, InstanceLock, LinkHealth, Topic};
+use runtime::InstanceLock;
+use shared::{Diagnosis, Inlet, LinkHealth, topic};
 use tracing::{error, info, warn};
 
 use crate::config::Settings;
@@ -41,7 +42,7 @@ const STOP_GRACE: Duration = Duration::from_secs(2);
 pub enum RunError {
     /// Another plant-link has the instance.
     #[error(transparent)]
-    Lock(#[from] shared::LockError),
+    Lock(#[from] runtime::LockError),
     /// The signal handlers cannot be installed.
     #[error("cannot install the signal handlers ({0})")]
     Signals(std::io::Error),
@@ -90,8 +91,8 @@ pub fn run(
     }
     let last = queue.last_event().and_then(after_of);
     let node = shared::ipc::node("plant-link")?;
-    let diagnosis = Inlet::<Diagnosis>::open(&node, instance, Topic::Diagnosis)?;
-    let link = Inlet::<LinkHealth>::open(&node, instance, Topic::Link)?;
+    let diagnosis = Inlet::<Diagnosis>::open(&node, instance, topic::DIAGNOSIS)?;
+    let link = Inlet::<LinkHealth>::open(&node, instance, topic::LINK)?;
 
     let (tx, rx) = std::sync::mpsc::sync_channel::<Msg<Client>>(CHANNEL);
     let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
@@ -125,8 +126,8 @@ pub fn run(
     let mut reporter =
         Reporter::new(settings.state_interval.as_nanos() as u64, settings.period_s, last);
     let mut side = Side { tx, dropped: 0, dropping: false };
-    let mut watchdog = shared::supervisor::Watchdog::from_env();
-    shared::supervisor::ready(&format!("fdi/{instance}/diagnosis → mqtt {}", settings.address()));
+    let mut watchdog = runtime::supervisor::Watchdog::from_env();
+    runtime::supervisor::ready(&format!("fdi/{instance}/diagnosis → mqtt {}", settings.address()));
     info!(
         "plant-link {instance}: fdi/{instance}/diagnosis → mqtt {} ({}), topics {}, {}, {}; state at most every {} ms",
         settings.address(),
@@ -206,7 +207,7 @@ pub fn run(
         }
         side.send(reporter.flush(shared::monotonic_ns(), SystemTime::now()));
     }
-    shared::supervisor::stopping();
+    runtime::supervisor::stopping();
     let _ = side.tx.send(Msg::Shutdown);
     drop(side.tx);
     drop(stop_tx);

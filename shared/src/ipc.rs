@@ -8,6 +8,7 @@
 //! nobody polls.
 
 use core::fmt;
+use core::marker::PhantomData;
 use core::time::Duration;
 
 use iceoryx2::port::listener::Listener;
@@ -56,40 +57,70 @@ impl GaveUp {
 /// and attach before data flows.
 pub const EVENT_PUBLISHER_CREATED: usize = 1;
 
-/// The topics of one instance.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Topic {
-    /// Valid frames from acquisition.
-    Frames,
-    /// Estimates from the estimator.
-    Estimates,
-    /// Diagnoses from the classifier.
-    Diagnosis,
-    /// Link health from acquisition.
-    Link,
-    /// Ground truth from board-sim.
-    Truth,
-    /// The instance's once-a-second summary from the classifier
-    /// ([`crate::messages::Stats`]): what `fdi top` and the launcher read.
-    Stats,
+/// A topic of an instance together with the type of its payload: the
+/// service `fdi/<instance>/<name>` carries `T` and nothing else, so a
+/// subscriber of the wrong type does not compile (iceoryx2's own typed
+/// services, by name). The topics are the constants of [`topic`].
+pub struct Topic<T> {
+    name: &'static str,
+    _payload: PhantomData<fn() -> T>,
 }
 
-impl Topic {
+impl<T> Topic<T> {
+    const fn new(name: &'static str) -> Self {
+        Self { name, _payload: PhantomData }
+    }
+
     /// The last path element of the service name.
     pub const fn as_str(self) -> &'static str {
-        match self {
-            Self::Frames => "frames",
-            Self::Estimates => "estimates",
-            Self::Diagnosis => "diagnosis",
-            Self::Link => "link",
-            Self::Truth => "truth",
-            Self::Stats => "stats",
-        }
+        self.name
     }
 }
 
+impl<T> Clone for Topic<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for Topic<T> {}
+
+impl<T> PartialEq for Topic<T> {
+    fn eq(&self, other: &Self) -> bool {
+        self.name == other.name
+    }
+}
+
+impl<T> Eq for Topic<T> {}
+
+impl<T> fmt::Debug for Topic<T> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "Topic<{}>({})", core::any::type_name::<T>(), self.name)
+    }
+}
+
+/// The topics of one instance, each with its payload type.
+pub mod topic {
+    use super::Topic;
+    use crate::messages::{Diagnosis, Estimate, Frame, LinkHealth, Stats, Truth};
+
+    /// Valid frames from acquisition.
+    pub const FRAMES: Topic<Frame> = Topic::new("frames");
+    /// Estimates from the estimator.
+    pub const ESTIMATES: Topic<Estimate> = Topic::new("estimates");
+    /// Diagnoses from the classifier.
+    pub const DIAGNOSIS: Topic<Diagnosis> = Topic::new("diagnosis");
+    /// Link health from acquisition.
+    pub const LINK: Topic<LinkHealth> = Topic::new("link");
+    /// Ground truth from board-sim.
+    pub const TRUTH: Topic<Truth> = Topic::new("truth");
+    /// The instance's once-a-second summary from the classifier: what
+    /// `fdi top` and the launcher read.
+    pub const STATS: Topic<Stats> = Topic::new("stats");
+}
+
 /// `fdi/<instance>/<topic>`.
-pub fn service_name(instance: &str, topic: Topic) -> String {
+pub fn service_name<T>(instance: &str, topic: Topic<T>) -> String {
     format!("fdi/{instance}/{}", topic.as_str())
 }
 
@@ -209,7 +240,7 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
         .map_err(|e| err("create node", name, e))
 }
 
-fn names(instance: &str, topic: Topic) -> Result<(String, ServiceName), IpcError> {
+fn names<T>(instance: &str, topic: Topic<T>) -> Result<(String, ServiceName), IpcError> {
     validate_instance(instance)?;
     let name = service_name(instance, topic);
     let service: ServiceName =
@@ -267,7 +298,7 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Outlet<T> {
     pub fn open(
         node: &Node<ipc::Service>,
         instance: &str,
-        topic: Topic,
+        topic: Topic<T>,
         delivery: Delivery,
     ) -> Result<Self, IpcError> {
         let (name, service) = names(instance, topic)?;
@@ -352,8 +383,8 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Outlet<T> {
 
 /// The instances that have `topic` on this machine (under [`root`]): the
 /// `<instance>` of every publish-subscribe service `fdi/<instance>/<topic>`,
-/// sorted. `fdi top` finds the running instances with [`Topic::Stats`].
-pub fn instances_with(topic: Topic) -> Result<Vec<String>, IpcError> {
+/// sorted. `fdi top` finds the running instances with [`topic::STATS`].
+pub fn instances_with<T>(topic: Topic<T>) -> Result<Vec<String>, IpcError> {
     use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
     let config = config()?;
     let mut found = Vec::new();
@@ -384,7 +415,11 @@ pub struct Inlet<T: core::fmt::Debug + ZeroCopySend + 'static> {
 
 impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
     /// Opens (or creates) `fdi/<instance>/<topic>` for receiving.
-    pub fn open(node: &Node<ipc::Service>, instance: &str, topic: Topic) -> Result<Self, IpcError> {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        instance: &str,
+        topic: Topic<T>,
+    ) -> Result<Self, IpcError> {
         let (name, service) = names(instance, topic)?;
         Self::attach_to(node, name, &service)
     }
@@ -395,7 +430,7 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
     pub fn open_existing(
         node: &Node<ipc::Service>,
         instance: &str,
-        topic: Topic,
+        topic: Topic<T>,
     ) -> Result<Self, IpcError> {
         let (name, service) = names(instance, topic)?;
         let exists = ipc::Service::does_exist(
@@ -510,9 +545,9 @@ mod tests {
     fn outlet_wakes_inlet_and_delivers_in_order() {
         let instance = format!("unit-ipc-{}", std::process::id());
         let node = node("ipc-test").unwrap();
-        let inlet = Inlet::<Frame>::open(&node, &instance, Topic::Frames).unwrap();
+        let inlet = Inlet::<Frame>::open(&node, &instance, topic::FRAMES).unwrap();
         let outlet =
-            Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::Lossless).unwrap();
+            Outlet::<Frame>::open(&node, &instance, topic::FRAMES, Delivery::Lossless).unwrap();
         for seq in 0..10 {
             let delivered = outlet.send(Frame { seq, ..Frame::default() }).unwrap();
             assert_eq!(delivered, 1);
@@ -536,12 +571,12 @@ mod lossless_tests {
     fn lossless_outlet_waits_for_a_slow_inlet() {
         let instance = format!("unit-lossless-{}", std::process::id());
         let node = node("ipc-lossless").unwrap();
-        let inlet = Inlet::<Truth>::open(&node, &instance, Topic::Truth).unwrap();
+        let inlet = Inlet::<Truth>::open(&node, &instance, topic::TRUTH).unwrap();
         let inst = instance.clone();
         let sender = std::thread::spawn(move || {
             let node = super::node("ipc-lossless-tx").unwrap();
             let outlet =
-                Outlet::<Truth>::open(&node, &inst, Topic::Truth, Delivery::Lossless).unwrap();
+                Outlet::<Truth>::open(&node, &inst, topic::TRUTH, Delivery::Lossless).unwrap();
             // The lossless start-up protocol: subscribers first, time to attach.
             assert!(outlet.wait_for_subscribers(
                 1,

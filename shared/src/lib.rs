@@ -1,59 +1,48 @@
-//! What every FDI process shares, and the only crate they all depend on.
+//! The wire contract of the FDI system: what a board, the processes of an
+//! instance and any tool that reads a running instance agree on, byte for
+//! byte. It holds no process machinery (that is `runtime`), so a tool that
+//! only reads the services depends on this crate alone.
 //!
 //! ```text
 //! board ──RS-485──▶ acquisition ──Frame──▶ estimator ──Estimate──▶ classifier ──Diagnosis──▶
 //! ```
 //!
-//! - [`protocol`]: wire protocol v1 (SPEC §2): [`Command`], [`RawFrame`], the
+//! - [`protocol`]: wire protocol v1: [`Command`], [`RawFrame`], the
 //!   streaming [`FrameDecoder`].
 //! - [`scaling`]: raw codes ↔ physical units ([`Scaling`]).
+//! - [`line`]: what the frame checksum cannot see, and the line's quality.
 //! - [`messages`]: the iceoryx2 message types ([`Frame`], [`Estimate`],
-//!   [`Diagnosis`], [`LinkHealth`], [`Truth`]) with their [`Stamps`].
-//! - [`ipc`]: service names `fdi/<instance>/…` and the [`Outlet`] / [`Inlet`]
-//!   pairs every process publishes and subscribes with.
-//! - [`clock`]: CLOCK_MONOTONIC in ns and absolute-time sleeps.
-//! - [`shutdown`]: SIGINT / SIGTERM as a flag.
-//! - [`config`]: the one TOML config file, a table per process.
-//! - [`realtime`]: core pinning, SCHED_FIFO, mlockall ([`Realtime`]).
-//! - [`state`]: the per-instance state directory.
-//! - [`lock`]: one owner per instance and process kind ([`InstanceLock`]).
-//! - [`storage`]: rotating whole-line logs under a disk budget that a full
-//!   disk pauses but never stops ([`RotatingLog`], [`LogThread`]).
-//! - [`supervisor`]: `READY=1` and the watchdog pings for systemd ([`supervisor::Watchdog`]).
+//!   [`Diagnosis`], [`LinkHealth`], [`Truth`], [`Stats`]) with their
+//!   [`Stamps`] and the [`MotorState`] that estimates, diagnoses and
+//!   summaries share.
+//! - [`ipc`]: typed topics ([`Topic`], one constant per service in
+//!   [`topic`]), service names `fdi/<instance>/…` and the [`Outlet`] /
+//!   [`Inlet`] pairs every process publishes and subscribes with.
+//! - [`paper`]: the paper's fault classes and Table 4.
+//! - [`clock`]: CLOCK_MONOTONIC in ns, the one clock every stamp is on, and
+//!   absolute-time sleeps.
+//! - [`shutdown`]: SIGINT / SIGTERM as the process-wide stop flag that the
+//!   blocking waits of [`ipc`] honour.
 #![warn(missing_docs)]
 
-pub mod alloc_count;
-pub mod args;
 pub mod clock;
-pub mod config;
-pub mod hlog;
 pub mod ipc;
-pub mod latency;
 pub mod line;
-pub mod lock;
-pub mod logging;
 pub mod messages;
 pub mod paper;
 pub mod protocol;
-pub mod realtime;
 pub mod scaling;
 pub mod shutdown;
-pub mod state;
-pub mod storage;
-pub mod supervisor;
 
 pub use clock::{monotonic_ns, sleep_until_ns};
-pub use config::{ConfigError, ConfigFile};
-pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, service_name};
-pub use lock::{InstanceLock, LockError};
+pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, service_name, topic};
 pub use messages::{
     CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Frame,
-    LatencySummary, LinkHealth, MAX_CLASSES, RawCodes, Stamps, Stats, Truth, gate, link_fault,
+    LatencySummary, LinkHealth, MAX_CLASSES, MotorState, RawCodes, Stamps, Stats, Truth, gate,
+    link_fault,
 };
 pub use protocol::{
     BAUD, COMMAND_LEN, Command, CommandDecodeError, CommandKind, DecodeStats, FRAME_LEN,
     FRAME_WIRE_TIME, FrameDecodeError, FrameDecoder, RawFrame,
 };
-pub use realtime::Realtime;
 pub use scaling::{Sample, Scaling, ScalingError};
-pub use storage::{LogStats, LogThread, RotatingLog, StorageConfig};

@@ -155,6 +155,47 @@ pub mod gate {
     pub const INNOVATION: u8 = 2;
 }
 
+/// What an estimate says of the motor, in physical units: the fields that
+/// an [`Estimate`], a [`Diagnosis`] and the instance's [`Stats`] carry
+/// alike, as one struct so each is declared once.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("fdi::v1::MotorState")]
+pub struct MotorState {
+    /// R̂ (Ω) at the winding's present temperature (θ₁ · (1 + α(T̂ − 20 °C)),
+    /// paper eq. 2's R).
+    pub r_ohm: f64,
+    /// K̂_E (V/rpm) (θ₂).
+    pub ke_v_per_rpm: f64,
+    /// R̂ at 20 °C with the supply's error taken out (Ω): the coil's R₂₀
+    /// plus ΔR̂, normalised by K_E,nominal / K̂_E (an error in the assumed
+    /// V_supply scales R̂ and K̂_E alike, and K_E is the magnet's: no fault
+    /// class moves it); NaN without the thermal model.
+    pub r20_norm_ohm: f64,
+    /// Mean motor current Ī (A): the load at the speed set-point.
+    pub i_mean_a: f64,
+    /// Winding temperature T̂ of the thermal model (°C); NaN without one.
+    pub winding_c: f64,
+    /// CUSUM level of the electrical and the current channel, 0–1 (1: a change).
+    pub change_level: [f64; 2],
+    /// Frames since the last detected change on either channel
+    /// (`u64::MAX` before the first): 0 on the frame that detected it.
+    pub since_change: u64,
+}
+
+impl MotorState {
+    /// Nothing known yet: every value NaN, no change yet.
+    pub const UNKNOWN: Self = Self {
+        r_ohm: f64::NAN,
+        ke_v_per_rpm: f64::NAN,
+        r20_norm_ohm: f64::NAN,
+        i_mean_a: f64::NAN,
+        winding_c: f64::NAN,
+        change_level: [f64::NAN; 2],
+        since_change: u64::MAX,
+    };
+}
+
 /// One RLS estimate per frame: `fdi/<instance>/estimates`.
 ///
 /// Variances are of the estimate itself (σ̂² P, from the innovations'
@@ -163,17 +204,15 @@ pub mod gate {
 /// after a change names no class until it has settled.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v3::Estimate")]
+#[type_name("fdi::v4::Estimate")]
 pub struct Estimate {
     /// The frame's sequence number.
     pub seq: u64,
     /// The frame's stamps plus `estimate_published_ns`.
     pub stamps: Stamps,
-    /// R̂ (Ω) at the winding's present temperature (θ₁ · (1 + α(T̂ − 20 °C)),
-    /// paper eq. 2's R).
-    pub r_ohm: f64,
-    /// K̂_E (V/rpm) (θ₂).
-    pub ke_v_per_rpm: f64,
+    /// The motor as this estimate sees it: R̂, K̂_E, R̂₂₀ normalised, Ī,
+    /// T̂, the change detectors.
+    pub motor: MotorState,
     /// Diagonal of the covariance P as the RLS keeps it (unscaled).
     pub p_diag: [f64; 2],
     /// A-priori prediction error y − φᵀθ̂ (V) (eq. 16's bracket).
@@ -195,17 +234,8 @@ pub struct Estimate {
     pub r_norm_ohm: f64,
     /// Variance of `r_norm_ohm` (Ω²).
     pub r_norm_var: f64,
-    /// R̂ at 20 °C with the supply's error taken out (Ω): the coil's R₂₀
-    /// plus ΔR̂, normalised by K_E,nominal / K̂_E (an error in the assumed
-    /// V_supply scales R̂ and K̂_E alike, and K_E is the magnet's: no fault
-    /// class moves it); NaN without the thermal model.
-    pub r20_norm_ohm: f64,
     /// Variance of `r20_norm_ohm` (Ω²).
     pub r20_norm_var: f64,
-    /// Winding temperature T̂ of the thermal model (°C); NaN without one.
-    pub winding_c: f64,
-    /// Mean motor current Ī (A): the load at the speed set-point.
-    pub i_mean_a: f64,
     /// Variance of `r_ohm` (Ω²).
     pub r_var: f64,
     /// Variance of `r20_ohm` (Ω²).
@@ -216,26 +246,20 @@ pub struct Estimate {
     pub i_mean_var: f64,
     /// Standard deviation of the electrical innovations σ̂ (V).
     pub noise_sd_v: f64,
-    /// CUSUM level of the electrical and the current channel, 0–1 (1: a change).
-    pub change_level: [f64; 2],
-    /// Frames since the last detected change on either channel
-    /// (`u64::MAX` before the first): 0 on the frame that detected it.
-    pub since_change: u64,
 }
 
 /// One diagnosis per estimate: `fdi/<instance>/diagnosis`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v4::Diagnosis")]
+#[type_name("fdi::v5::Diagnosis")]
 pub struct Diagnosis {
     /// The frame's sequence number.
     pub seq: u64,
     /// The estimate's stamps plus `diagnosis_published_ns`.
     pub stamps: Stamps,
-    /// R̂ classified (Ω).
-    pub r_ohm: f64,
-    /// K̂_E (V/rpm).
-    pub ke_v_per_rpm: f64,
+    /// The motor as this estimate sees it: R̂, K̂_E, R̂₂₀ normalised, Ī,
+    /// T̂, the change detectors.
+    pub motor: MotorState,
     /// Classes in use in the arrays below.
     pub n_classes: u32,
     /// Class after hysteresis: 0.., [`CLASS_UNKNOWN`] or [`CLASS_NONE`].
@@ -256,16 +280,6 @@ pub struct Diagnosis {
     /// The estimate's own standard deviation of each feature (√P̂): how
     /// sure the estimate is.
     pub feature_sd: [f64; 2],
-    /// R̂ normalised, at 20 °C (Ω) (the estimate's `r20_norm_ohm`).
-    pub r20_norm_ohm: f64,
-    /// Mean motor current Ī (A).
-    pub i_mean_a: f64,
-    /// Winding temperature of the thermal model (°C).
-    pub winding_c: f64,
-    /// The estimator's change detectors (electrical, current), 0–1.
-    pub change_level: [f64; 2],
-    /// Frames since the estimator last detected a change (`u64::MAX`: none yet).
-    pub since_change: u64,
     /// Changes detected by the estimator so far (both channels).
     pub changes: u64,
     /// Frames the estimator gated out so far (both reasons).
@@ -478,20 +492,9 @@ pub struct Stats {
     /// Posterior of the reported class (of the most probable one while no
     /// class is reported).
     pub posterior: f64,
-    /// R̂ of the last diagnosis (Ω).
-    pub r_ohm: f64,
-    /// K̂_E of the last diagnosis (V/rpm).
-    pub ke_v_per_rpm: f64,
-    /// R̂ at 20 °C with the supply's error taken out (Ω).
-    pub r20_norm_ohm: f64,
-    /// Mean motor current Ī (A).
-    pub i_mean_a: f64,
-    /// Winding temperature of the thermal model (°C).
-    pub winding_c: f64,
-    /// The change detectors' levels (electrical, current), 0–1.
-    pub change_level: [f64; 2],
-    /// Frames since the last detected change (`u64::MAX`: none yet).
-    pub since_change: u64,
+    /// The motor as this estimate sees it: R̂, K̂_E, R̂₂₀ normalised, Ī,
+    /// T̂, the change detectors.
+    pub motor: MotorState,
     /// Changes detected so far.
     pub changes: u64,
     /// The last diagnosis's frame sequence number.

@@ -1,7 +1,8 @@
 //! What every process test of the workspace needs, in one place: a child
 //! process that dies with the test ([`Proc`]), a temporary directory
 //! removed after it ([`TempDir`]), unique instance names ([`unique`]), a
-//! watchdog that turns a hang into a failure ([`watchdog`]), and a bounded
+//! watchdog that turns a hang into a failure ([`watchdog`]), a counting
+//! allocator ([`alloc_count`]), and a bounded
 //! wait for a condition ([`until`]). The system tests (`fdi-tests`) and the
 //! process tests of each crate use these; none spells its own.
 #![warn(missing_docs)]
@@ -241,3 +242,4 @@ pub fn until<T>(
         std::thread::sleep(step);
     }
 }
+pub mod alloc_count;

@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use fdi_tests::{TempDir, acquisition, board_sim, instance, watchdog};
-use shared::{Frame, Inlet, LinkHealth, RawFrame, Topic, Truth, link_fault};
+use shared::{Frame, Inlet, LinkHealth, RawFrame, Truth, link_fault, topic};
 
 fn drain<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
     inlet: &Inlet<T>,
@@ -31,9 +31,9 @@ fn run_fast(tag: &str, scenario: &str, extra_sim: &[&str]) -> Run {
     let dir = TempDir::new(tag);
     let inst = instance(tag);
     let node = shared::ipc::node("test-acq").unwrap();
-    let frames_in = Inlet::<Frame>::open(&node, &inst, Topic::Frames).unwrap();
-    let truth_in = Inlet::<Truth>::open(&node, &inst, Topic::Truth).unwrap();
-    let link_in = Inlet::<LinkHealth>::open(&node, &inst, Topic::Link).unwrap();
+    let frames_in = Inlet::<Frame>::open(&node, &inst, topic::FRAMES).unwrap();
+    let truth_in = Inlet::<Truth>::open(&node, &inst, topic::TRUTH).unwrap();
+    let link_in = Inlet::<LinkHealth>::open(&node, &inst, topic::LINK).unwrap();
     let link = dir.join("tty");
     let mut args = vec!["--fast", "--scenario", scenario, "--linger", "30"];
     args.extend_from_slice(extra_sim);
@@ -232,8 +232,8 @@ fn real_time_silence_counts_misses_and_rerequests() {
     .unwrap();
     let inst = instance("acq-rt");
     let node = shared::ipc::node("test-acq-rt").unwrap();
-    let frames_in = Inlet::<Frame>::open(&node, &inst, Topic::Frames).unwrap();
-    let link_in = Inlet::<LinkHealth>::open(&node, &inst, Topic::Link).unwrap();
+    let frames_in = Inlet::<Frame>::open(&node, &inst, topic::FRAMES).unwrap();
+    let link_in = Inlet::<LinkHealth>::open(&node, &inst, topic::LINK).unwrap();
     let link = dir.join("tty");
     let mut sim = board_sim(
         &link,

@@ -5,7 +5,7 @@ use std::time::Duration;
 use acquisition::sim::calibration::{SteadyState, TABLE_4};
 use acquisition::transport::{SerialTransport, Transport};
 use fdi_tests::{TempDir, board_sim, instance, watchdog};
-use shared::{Command, FrameDecoder, Inlet, RawFrame, Topic, Truth};
+use shared::{Command, FrameDecoder, Inlet, RawFrame, Truth, topic};
 
 /// Writes a scenario of one class for `seconds`.
 fn constant_scenario(dir: &TempDir, class: u32, seconds: f64) -> String {
@@ -50,7 +50,7 @@ fn fast_mode_sends_every_frame_the_truth_describes() {
     let dir = TempDir::new("bs-fast");
     let inst = instance("bs-fast");
     let node = shared::ipc::node("test-truth").unwrap();
-    let truth = Inlet::<Truth>::open(&node, &inst, Topic::Truth).unwrap();
+    let truth = Inlet::<Truth>::open(&node, &inst, topic::TRUTH).unwrap();
     let link = dir.join("tty");
     let scenario = constant_scenario(&dir, 0, 60.0);
     let mut sim = board_sim(&link, &inst, &["--fast", "--scenario", &scenario, "--linger", "30"]);

@@ -276,7 +276,7 @@ fn threads(pid: u32) -> Vec<(u32, String, u32, String)> {
 
 #[test]
 fn the_frame_thread_alone_is_realtime_and_pinned_outside_the_affinity_mask() {
-    let online = shared::realtime::online_cpus();
+    let online = runtime::realtime::online_cpus();
     if online.len() < 2 {
         eprintln!("one CPU online: no CPU outside the mask to reach; nothing to check here");
         return;

@@ -465,7 +465,7 @@ fn shipped_config_has_every_key_and_every_process_takes_it_uncommented() {
     for line in shipped.lines() {
         assert!(line.is_empty() || line.starts_with('#'), "not a comment: {line:?}");
     }
-    let file = shared::ConfigFile::parse(Path::new("fdi.toml"), &shipped).unwrap();
+    let file = runtime::ConfigFile::parse(Path::new("fdi.toml"), &shipped).unwrap();
     assert_eq!(file.table::<acquisition::master::LinkConfig>("link").unwrap(), Default::default());
 
     let text: String =
@@ -476,7 +476,7 @@ fn shipped_config_has_every_key_and_every_process_takes_it_uncommented() {
     let names: Vec<&str> = tables.iter().map(|(t, _)| t.as_str()).collect();
     assert_eq!(names, SCHEMA.iter().map(|(t, _)| *t).collect::<Vec<_>>());
     let top: BTreeSet<&str> = names.iter().map(|t| t.split('.').next().unwrap()).collect();
-    assert_eq!(top, shared::config::TABLES.iter().copied().collect());
+    assert_eq!(top, runtime::config::TABLES.iter().copied().collect());
 
     // Every key of every struct, none other; "(default: none)" for options.
     for ((table, keys), (_, schema)) in tables.iter().zip(SCHEMA) {
@@ -507,14 +507,14 @@ fn shipped_config_has_every_key_and_every_process_takes_it_uncommented() {
 
     // The defaults written are the real ones, for the types this crate sees.
     let link = acquisition::master::LinkConfig::default();
-    let realtime = format!("{:?}", shared::Realtime::default());
+    let realtime = format!("{:?}", runtime::Realtime::default());
     let defaults = [
         ("link", format!("{link:?}")),
         ("link.realtime", realtime.clone()),
         ("scaling", format!("{:?}", shared::Scaling::default())),
         ("estimator.realtime", realtime.clone()),
         ("classifier.realtime", realtime),
-        ("storage", format!("{:?}", shared::StorageConfig::default())),
+        ("storage", format!("{:?}", runtime::StorageConfig::default())),
     ];
     for (table, debug) in defaults {
         let keys = &tables.iter().find(|(t, _)| t == table).unwrap().1;
@@ -538,7 +538,7 @@ fn shipped_config_has_every_key_and_every_process_takes_it_uncommented() {
     }
 
     // Every process takes it: the tables this crate can read, by type …
-    let file = shared::ConfigFile::parse(Path::new("fdi.toml"), &text).unwrap();
+    let file = runtime::ConfigFile::parse(Path::new("fdi.toml"), &text).unwrap();
     file.table::<acquisition::master::LinkConfig>("link").unwrap().validate().unwrap();
     file.table::<shared::Scaling>("scaling").unwrap().validate().unwrap();
     file.storage().unwrap();

@@ -11,7 +11,7 @@ use fdi_tests::{Proc, TempDir, bin, board_sim, instance, state_root, watchdog};
 
 /// The pid of `process` of `instance`, from its instance lock.
 fn pid_of(instance: &str, process: &str) -> Option<i32> {
-    let holder = shared::InstanceLock::holder(instance, process)?;
+    let holder = runtime::InstanceLock::holder(instance, process)?;
     holder.rsplit("pid ").next()?.trim().parse().ok()
 }
 

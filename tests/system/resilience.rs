@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use fdi_tests::{Proc, TempDir, board_sim, instance, process, run_to_end, watchdog};
-use shared::{Diagnosis, Estimate, Inlet, Topic};
+use shared::{Diagnosis, Estimate, Inlet, topic};
 
 struct System<'a> {
     dir: &'a TempDir,
@@ -105,8 +105,8 @@ fn kill_9_of_each_process_then_restart_resumes_the_pipeline() {
     let dir = TempDir::new("kill9");
     let inst = instance("kill9");
     let node = shared::ipc::node("test-kill9").unwrap();
-    let diag = Inlet::<Diagnosis>::open(&node, &inst, Topic::Diagnosis).unwrap();
-    let est = Inlet::<Estimate>::open(&node, &inst, Topic::Estimates).unwrap();
+    let diag = Inlet::<Diagnosis>::open(&node, &inst, topic::DIAGNOSIS).unwrap();
+    let est = Inlet::<Estimate>::open(&node, &inst, topic::ESTIMATES).unwrap();
     let mut sys = System { dir: &dir, link: dir.join("tty"), inst, procs: Vec::new() };
     for name in ["board-sim", "classifier", "estimator", "acquisition"] {
         sys.start(name);
@@ -119,10 +119,10 @@ fn kill_9_of_each_process_then_restart_resumes_the_pipeline() {
     sys.start("estimator");
     let resumed = first_estimate_after(&est);
     assert!(
-        (resumed.r_ohm - before.r_ohm).abs() < 0.05,
+        (resumed.motor.r_ohm - before.motor.r_ohm).abs() < 0.05,
         "estimator did not resume from its checkpoint: R̂ {} before, {} after",
-        before.r_ohm,
-        resumed.r_ohm
+        before.motor.r_ohm,
+        resumed.motor.r_ohm
     );
     wait_for(&diag, &est, 50, "after the estimator's restart");
 

@@ -8,7 +8,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use fdi_tests::{Proc, TempDir, bin, board_sim, instance, run_to_end, watchdog};
-use shared::{Diagnosis, DiagnosisState, Inlet, LinkHealth, Topic};
+use shared::{Diagnosis, DiagnosisState, Inlet, LinkHealth, topic};
 
 /// The fast-mode floods (warm restarts, soak) take the two cores for
 /// themselves: one at a time, so neither starves the other.
@@ -35,7 +35,7 @@ fn fdi_run(inst: &str, port: &Path, state: &Path, extra: &[&str]) -> Proc {
 
 /// The pid a process wrote into its instance lock, while it holds it.
 fn pid_of(inst: &str, kind: &str) -> Option<u32> {
-    shared::InstanceLock::holder(inst, kind)?.rsplit(' ').next()?.parse().ok()
+    runtime::InstanceLock::holder(inst, kind)?.rsplit(' ').next()?.parse().ok()
 }
 
 /// Waits (with a wall-clock bound, not an assertion on time) for `what`.
@@ -183,8 +183,8 @@ fn a_second_owner_is_refused_and_other_instances_run_side_by_side() {
     let _sa = board_sim(&la, &a, &["--scenario", "paper-2"]);
     let _sb = board_sim(&lb, &b, &["--scenario", "paper-3"]);
     let node = shared::ipc::node("owner-test").unwrap();
-    let diag_a = Inlet::<Diagnosis>::open(&node, &a, Topic::Diagnosis).unwrap();
-    let diag_b = Inlet::<Diagnosis>::open(&node, &b, Topic::Diagnosis).unwrap();
+    let diag_a = Inlet::<Diagnosis>::open(&node, &a, topic::DIAGNOSIS).unwrap();
+    let diag_b = Inlet::<Diagnosis>::open(&node, &b, topic::DIAGNOSIS).unwrap();
     let mut run_a = fdi_run(&a, &la, &dir.join("state-a"), &[]);
     let mut run_b = fdi_run(&b, &lb, &dir.join("state-b"), &[]);
     let mut seen = [0u64; 2];
@@ -264,7 +264,7 @@ fn a_diagnosis_without_fresh_estimates_is_stale_until_they_come_back() {
     let link = dir.join("tty");
     let _sim = board_sim(&link, &inst, &["--scenario", "paper-1"]);
     let node = shared::ipc::node("stale-test").unwrap();
-    let diag = Inlet::<Diagnosis>::open(&node, &inst, Topic::Diagnosis).unwrap();
+    let diag = Inlet::<Diagnosis>::open(&node, &inst, topic::DIAGNOSIS).unwrap();
     let state = dir.join("state");
     let mut run = fdi_run(&inst, &link, &state, &[]);
     let next_state = |want: DiagnosisState, what: &str| {
@@ -486,8 +486,8 @@ fn a_full_disk_pauses_logging_but_never_the_diagnosis() {
     std::fs::write(&cfg, "[storage]\nmax_bytes = 2097152\nfile_bytes = 131072\n").unwrap();
     let _sim = board_sim(&link, &inst, &["--scenario", "paper-1"]);
     let node = shared::ipc::node("full-test").unwrap();
-    let diag = Inlet::<Diagnosis>::open(&node, &inst, Topic::Diagnosis).unwrap();
-    let link_in = Inlet::<LinkHealth>::open(&node, &inst, Topic::Link).unwrap();
+    let diag = Inlet::<Diagnosis>::open(&node, &inst, topic::DIAGNOSIS).unwrap();
+    let link_in = Inlet::<LinkHealth>::open(&node, &inst, topic::LINK).unwrap();
     let mut cmd = Command::new(bin("fdi"));
     cmd.env_remove("CARGO");
     cmd.env("RUST_LOG", "info")
@@ -593,7 +593,7 @@ fn a_million_frames_in_constant_memory_and_under_the_disk_budget() {
     let scenario = constant_scenario(&dir, 0, FRAMES as f64 * 0.02);
     let mut sim = board_sim(&link, &inst, &["--fast", "--scenario", scenario.to_str().unwrap()]);
     let node = shared::ipc::node("soak-test").unwrap();
-    let diag = Inlet::<Diagnosis>::open(&node, &inst, Topic::Diagnosis).unwrap();
+    let diag = Inlet::<Diagnosis>::open(&node, &inst, topic::DIAGNOSIS).unwrap();
     let mut run = fdi_run(&inst, &link, &state, &["--lossless", "--config", cfg.to_str().unwrap()]);
     let kinds = ["acquisition", "estimator", "classifier", "fdi"];
     let mut next_seq = 0u64;

@@ -18,9 +18,9 @@ use clap::Parser;
 #[derive(Debug, Parser)]
 #[command(name = "board-sim", version)]
 struct Args {
-    /// The command line, as `shared::args` describes it for every user.
+    /// The command line, as `runtime::args` describes it for every user.
     #[command(flatten)]
-    a: shared::args::BoardSimArgs,
+    a: runtime::args::BoardSimArgs,
 }
 
 fn main() {
@@ -54,7 +54,7 @@ fn real_main() -> anyhow::Result<()> {
         _ => bail!("give exactly one of --link <path> or --port <device>"),
     };
     // One board-sim per instance: a second would publish a second truth.
-    let _lock = shared::InstanceLock::acquire(&args.instance, "board-sim")?;
+    let _lock = runtime::InstanceLock::acquire(&args.instance, "board-sim")?;
     let mut cfg = SimConfig::new(line);
     cfg.fast = args.fast;
     cfg.profile = profile;

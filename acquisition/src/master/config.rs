@@ -1,8 +1,9 @@
 //! acquisition's settings: the `[link]` and `[scaling]` tables of the
 //! config file, and what the command line overrides.
 
+use runtime::Realtime;
 use serde::Deserialize;
-use shared::{Realtime, Scaling};
+use shared::Scaling;
 
 /// The `[link]` table. Every field has a default, stated on it.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -99,7 +100,7 @@ pub struct AcqConfig {
     /// The instance's state directory (the record's disk budget).
     pub state_dir: std::path::PathBuf,
     /// `[storage]`.
-    pub storage: shared::StorageConfig,
+    pub storage: runtime::StorageConfig,
     /// Stop after this many valid frames (tests, recordings). By default, none.
     pub max_frames: Option<u64>,
     /// Before the first request, wait for this many subscribers of the

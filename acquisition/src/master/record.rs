@@ -2,10 +2,10 @@
 //! `estimator replay`. Header `seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm`.
 //!
 //! Off the frame path: the frame loop hands each frame to a
-//! [`shared::LogThread`] (never waiting in real time; a full queue counts a
+//! [`runtime::LogThread`] (never waiting in real time; a full queue counts a
 //! dropped row), which formats the lines with the `csv` crate
 //! ([`RowFormatter`]) and writes them whole into a
-//! rotating [`shared::RotatingLog`] under the instance's disk budget. A
+//! rotating [`runtime::RotatingLog`] under the instance's disk budget. A
 //! full disk pauses the record, counts the rows not written and resumes by
 //! itself; it never stops acquisition.
 
@@ -13,8 +13,9 @@ use std::io::Write;
 use std::path::Path;
 use std::sync::Arc;
 
-use shared::storage::LogOpenError;
-use shared::{Frame, LogStats, LogThread, RotatingLog, StorageConfig};
+use runtime::storage::LogOpenError;
+use runtime::{LogStats, LogThread, RotatingLog, StorageConfig};
+use shared::Frame;
 
 /// The CSV header (without newline).
 pub const HEADER: &str = shared::messages::FRAMES_CSV_HEADER;

@@ -9,7 +9,7 @@
 
 use std::time::Duration;
 
-use shared::{Delivery, Frame, IpcError, LinkHealth, Outlet, Topic, shutdown};
+use shared::{Delivery, Frame, IpcError, LinkHealth, Outlet, shutdown, topic};
 
 use super::config::AcqConfig;
 use super::machine::{AcqSummary, Acquisition, MonotonicClock, Params, Sink};
@@ -30,7 +30,7 @@ pub enum AcqError {
     Record(#[from] super::record::RecordError),
     /// Another acquisition runs this instance.
     #[error(transparent)]
-    Lock(#[from] shared::LockError),
+    Lock(#[from] runtime::LockError),
 }
 
 /// The real outputs: the frames and link-health outlets, and the record.
@@ -76,11 +76,11 @@ fn open(cfg: &AcqConfig) -> Result<SerialTransport, PortOpenError> {
 /// flushed, and the counters back.
 pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
     // One acquisition per instance, before the port or a service is touched.
-    let _lock = shared::InstanceLock::acquire(&cfg.instance, "acquisition")?;
+    let _lock = runtime::InstanceLock::acquire(&cfg.instance, "acquisition")?;
     let node = shared::ipc::node("acquisition")?;
     let delivery = if cfg.lossless { Delivery::Lossless } else { Delivery::RealTime };
-    let frames = Outlet::<Frame>::open(&node, &cfg.instance, Topic::Frames, delivery)?;
-    let link = Outlet::<LinkHealth>::open(&node, &cfg.instance, Topic::Link, Delivery::RealTime)?;
+    let frames = Outlet::<Frame>::open(&node, &cfg.instance, topic::FRAMES, delivery)?;
+    let link = Outlet::<LinkHealth>::open(&node, &cfg.instance, topic::LINK, Delivery::RealTime)?;
     let recorder = match &cfg.record {
         Some(p) => Some(Recorder::open(p, cfg.storage, &cfg.state_dir, cfg.lossless)?),
         None => None,
@@ -112,8 +112,8 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
     for w in cfg.link.realtime.apply() {
         tracing::warn!("{w}");
     }
-    let mut watchdog = shared::supervisor::Watchdog::from_env();
-    shared::supervisor::ready(&format!("reading {} for fdi/{}", cfg.port, cfg.instance));
+    let mut watchdog = runtime::supervisor::Watchdog::from_env();
+    runtime::supervisor::ready(&format!("reading {} for fdi/{}", cfg.port, cfg.instance));
     tracing::info!(port = %cfg.port, instance = %cfg.instance, period_ms, lossless = cfg.lossless, "acquisition started");
 
     // The loop's errors end it, but never skip the token return below.
@@ -125,7 +125,7 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
             break;
         }
     }
-    shared::supervisor::stopping();
+    runtime::supervisor::stopping();
     let (summary, outlets) = acq.shutdown();
     if let Some(r) = outlets.recorder {
         let stats = r.stats().clone();

@@ -14,8 +14,8 @@ use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
 use shared::{
-    BAUD, COMMAND_LEN, Command, CommandKind, Delivery, Outlet, Topic, Truth, monotonic_ns,
-    protocol::char_time_ns, shutdown, sleep_until_ns,
+    BAUD, COMMAND_LEN, Command, CommandKind, Delivery, Outlet, Truth, monotonic_ns,
+    protocol::char_time_ns, shutdown, sleep_until_ns, topic,
 };
 
 use super::board::Board;
@@ -217,7 +217,7 @@ pub fn run(cfg: SimConfig, mut on_ready: impl FnMut(&str)) -> Result<SimSummary,
     let node = shared::ipc::node("board-sim")?;
     let delivery = if cfg.fast { Delivery::Lossless } else { Delivery::RealTime };
     let truth = if cfg.publish_truth {
-        Some(Outlet::<Truth>::open(&node, &cfg.instance, Topic::Truth, delivery)?)
+        Some(Outlet::<Truth>::open(&node, &cfg.instance, topic::TRUTH, delivery)?)
     } else {
         None
     };

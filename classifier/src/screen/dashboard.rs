@@ -88,8 +88,8 @@ fn render_head(frame: &mut Frame, area: Rect, m: &View) {
             let mut second = format!(
                 "instant {}   R̂ {:.4} Ω   K̂_E {:.6} V/rpm   for {} estimates",
                 crate::fmt::class_label(d.instant_class),
-                d.r_ohm,
-                d.ke_v_per_rpm,
+                d.motor.r_ohm,
+                d.motor.ke_v_per_rpm,
                 m.reported_for
             );
             if m.last_motor_time_s.is_finite() {
@@ -297,17 +297,20 @@ mod tests {
                     diagnosis_published_ns: 1_006_100_000 + k * 20_000_000,
                     ..Stamps::default()
                 },
-                r_ohm: 2.4658,
-                ke_v_per_rpm: 0.0297,
+                motor: shared::MotorState {
+                    r_ohm: 2.4658,
+                    ke_v_per_rpm: 0.0297,
+                    i_mean_a: 0.615,
+                    winding_c: 33.4,
+                    change_level: [0.12, 0.03],
+                    since_change: 600 + k,
+                    ..Default::default()
+                },
                 n_classes: 5,
                 reported_class: 2,
                 instant_class: 2,
                 features: [2.4658, f64::NAN],
                 feature_sd: [0.0042, f64::NAN],
-                i_mean_a: 0.615,
-                winding_c: 33.4,
-                change_level: [0.12, 0.03],
-                since_change: 600 + k,
                 changes: 3,
                 gated: 7,
                 ber: 1e-3,

@@ -213,7 +213,7 @@ impl Monitor {
             shared::monotonic_ns().saturating_sub(self.started_ns) as f64 / 1e9
         };
         // the charts: the model's features (K̂_E beside a single one)
-        let second = if self.features.len() > 1 { d.features[1] } else { d.ke_v_per_rpm };
+        let second = if self.features.len() > 1 { d.features[1] } else { d.motor.ke_v_per_rpm };
         self.history.push(t, d.features[0], second);
         self.last = Some(*d);
         self.last_motor_time_s = motor_time_s;
@@ -362,8 +362,8 @@ impl View {
                 let _ = write!(
                     s,
                     " | R {:.4} Ω K_E {:.6} V/rpm r2min {:.2} | {}",
-                    d.r_ohm,
-                    d.ke_v_per_rpm,
+                    d.motor.r_ohm,
+                    d.motor.ke_v_per_rpm,
                     r2,
                     change_text(d)
                 );
@@ -395,23 +395,23 @@ impl View {
 /// The change state and how sure the estimate is, in words: `change 12.3 s
 /// ago (#3), level 0.05/0.01 | sd 0.0021 0.0150 | I 0.62 A T 33 °C`.
 pub fn change_text(d: &Diagnosis) -> String {
-    let since = if d.since_change == u64::MAX {
+    let since = if d.motor.since_change == u64::MAX {
         "no change yet".to_owned()
     } else {
         format!(
             "change {:.1} s ago (#{})",
-            d.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S,
+            d.motor.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S,
             d.changes
         )
     };
     let mut s = format!(
         "{since}, level {:.2}/{:.2} | sd {:.4}",
-        d.change_level[0], d.change_level[1], d.feature_sd[0]
+        d.motor.change_level[0], d.motor.change_level[1], d.feature_sd[0]
     );
     if d.feature_sd[1].is_finite() {
         s.push_str(&format!(" {:.4}", d.feature_sd[1]));
     }
-    s.push_str(&format!(" | I {:.3} A T {:.1} °C", d.i_mean_a, d.winding_c));
+    s.push_str(&format!(" | I {:.3} A T {:.1} °C", d.motor.i_mean_a, d.motor.winding_c));
     s
 }
 
@@ -454,7 +454,7 @@ mod tests {
             n_classes: 5,
             reported_class: 3,
             instant_class: 3,
-            r_ohm: 2.592,
+            motor: shared::MotorState { r_ohm: 2.592, ..Default::default() },
             ..Diagnosis::default()
         };
         d.posteriors[3] = 0.97;

@@ -66,11 +66,14 @@ fn estimate(seq: u64, r: f64, sample_ns: u64) -> Estimate {
             estimate_published_ns: sample_ns + 5_900_000,
             ..Stamps::default()
         },
-        r_ohm: r,
+        motor: shared::MotorState {
+            r_ohm: r,
+            ke_v_per_rpm: 0.0296,
+            since_change: u64::MAX,
+            ..Default::default()
+        },
         r_norm_ohm: r,
-        ke_v_per_rpm: 0.0296,
         updated: 1,
-        since_change: u64::MAX,
         counters: EstimatorCounters { frames: seq + 1, updates: seq + 1, ..Default::default() },
         ..Estimate::default()
     }
@@ -151,10 +154,10 @@ fn no_estimate_at_all_is_stale_after_the_stale_time_from_the_start() {
         (st.state(), st.reported_class, st.diagnoses),
         (DiagnosisState::Changing, CLASS_NONE, 0)
     );
-    assert!(st.posterior.is_nan() && st.r_ohm.is_nan());
+    assert!(st.posterior.is_nan() && st.motor.r_ohm.is_nan());
     sut.on_tick(t0 + 2 * S);
     let d = sut.outputs().diagnoses[0];
-    assert!(d.is_heartbeat() && d.r_ohm.is_nan());
+    assert!(d.is_heartbeat() && d.motor.r_ohm.is_nan());
     assert_eq!(d.state(), DiagnosisState::Stale);
     assert!(sut.last_stats().unwrap().posterior.is_nan(), "no estimate: no posterior");
     sut.shutdown();
@@ -229,10 +232,13 @@ fn stats_after_a_tick_carry_class_state_counts_and_latency() {
     let last = *sut.outputs().diagnoses.last().unwrap();
     assert_eq!(st.posterior, last.posteriors[3]);
     assert!(st.posterior > 0.5, "{}", st.posterior);
-    assert_eq!((st.r_ohm, st.ke_v_per_rpm), (last.r_ohm, last.ke_v_per_rpm));
+    assert_eq!(
+        (st.motor.r_ohm, st.motor.ke_v_per_rpm),
+        (last.motor.r_ohm, last.motor.ke_v_per_rpm)
+    );
     assert_eq!((st.diagnoses, st.seq_gaps, st.last_seq), (n, 0, n - 1));
     assert_eq!(st.last_diagnosis_ns, last.stamps.diagnosis_published_ns);
-    assert_eq!(st.since_change, u64::MAX);
+    assert_eq!(st.motor.since_change, u64::MAX);
     assert_eq!(st.link, link);
     assert_eq!(st.estimator.frames, n);
     assert_eq!(st.e2e_last.count, n);
@@ -243,7 +249,8 @@ fn stats_after_a_tick_carry_class_state_counts_and_latency() {
 
     // a changing class: the posterior is the most probable class's
     let now = shared::monotonic_ns();
-    let e = Estimate { since_change: 0, ..estimate(n, mean(1), now - 6 * MS) };
+    let mut e = estimate(n, mean(1), now - 6 * MS);
+    e.motor.since_change = 0;
     sut.on_estimate(&e, now);
     // a quiet second: this interval is empty, the run's total is not
     let tick2 = shared::monotonic_ns().max(tick + 1);
@@ -254,7 +261,7 @@ fn stats_after_a_tick_carry_class_state_counts_and_latency() {
     let last = *sut.outputs().diagnoses.last().unwrap();
     let most = last.posteriors[..5].iter().copied().fold(0.0, f64::max);
     assert_eq!(st.posterior, most);
-    assert_eq!(st.since_change, 0);
+    assert_eq!(st.motor.since_change, 0);
     assert_eq!((st.e2e_last.count, st.e2e_total.count), (1, n + 1));
     sut.on_tick(tick2 + S);
     let st = sut.outputs().stats[2];

@@ -5,7 +5,7 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use shared::{
-    CLASS_NONE, CLASS_UNKNOWN, Delivery, Diagnosis, Estimate, Inlet, Outlet, Stamps, Topic,
+    CLASS_NONE, CLASS_UNKNOWN, Delivery, Diagnosis, Estimate, Inlet, Outlet, Stamps, topic,
 };
 
 use crate::{ChildGuard, bin, csv_rows, unique_instance};
@@ -26,10 +26,13 @@ fn estimate(seq: u64, r: f64) -> Estimate {
             estimate_received_ns: 0,
             diagnosis_published_ns: 0,
         },
-        r_ohm: r,
+        motor: shared::MotorState {
+            r_ohm: r,
+            ke_v_per_rpm: 0.0296,
+            since_change: u64::MAX,
+            ..Default::default()
+        },
         r_norm_ohm: r,
-        since_change: u64::MAX,
-        ke_v_per_rpm: 0.0296,
         updated: 1,
         ..Estimate::default()
     }
@@ -41,9 +44,9 @@ fn diagnoses_every_estimate_logs_it_and_stops_on_sigterm() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("diagnosis.csv");
     let node = shared::ipc::node("cls-test").unwrap();
-    let diagnoses = Inlet::<Diagnosis>::open(&node, &instance, Topic::Diagnosis).unwrap();
+    let diagnoses = Inlet::<Diagnosis>::open(&node, &instance, topic::DIAGNOSIS).unwrap();
     let estimates =
-        Outlet::<Estimate>::open(&node, &instance, Topic::Estimates, Delivery::Lossless).unwrap();
+        Outlet::<Estimate>::open(&node, &instance, topic::ESTIMATES, Delivery::Lossless).unwrap();
     let mut child = ChildGuard::spawn(
         bin()
             .args(["--instance", &instance, "--screen", "off", "--lossless", "--hold", "5"])
@@ -168,7 +171,7 @@ fn plain_lines_on_stdout_and_torn_log_repaired() {
     std::fs::write(&log, format!("{header}\n{old_row}\n8,0.020,2.18")).unwrap();
     let node = shared::ipc::node("cls-test").unwrap();
     let estimates =
-        Outlet::<Estimate>::open(&node, &instance, Topic::Estimates, Delivery::Lossless).unwrap();
+        Outlet::<Estimate>::open(&node, &instance, topic::ESTIMATES, Delivery::Lossless).unwrap();
     let mut child = ChildGuard::spawn(
         bin()
             .args(["--model", "paper"])
@@ -227,7 +230,7 @@ fn lossless_burst_loses_nothing_under_back_pressure_both_ways() {
     let inst = instance.clone();
     let receiver = std::thread::spawn(move || {
         let node = shared::ipc::node("cls-test-rx").unwrap();
-        let diagnoses = Inlet::<Diagnosis>::open(&node, &inst, Topic::Diagnosis).unwrap();
+        let diagnoses = Inlet::<Diagnosis>::open(&node, &inst, topic::DIAGNOSIS).unwrap();
         ready_tx.send(()).unwrap();
         let deadline = Instant::now() + WATCHDOG;
         let mut seqs = Vec::new();
@@ -245,7 +248,7 @@ fn lossless_burst_loses_nothing_under_back_pressure_both_ways() {
     ready_rx.recv().unwrap();
     let node = shared::ipc::node("cls-test").unwrap();
     let estimates =
-        Outlet::<Estimate>::open(&node, &instance, Topic::Estimates, Delivery::Lossless).unwrap();
+        Outlet::<Estimate>::open(&node, &instance, topic::ESTIMATES, Delivery::Lossless).unwrap();
     let mut child = ChildGuard::spawn(
         bin()
             .args(["--instance", &instance, "--screen", "off", "--lossless"])

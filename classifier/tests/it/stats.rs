@@ -4,7 +4,7 @@
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use shared::{Delivery, DiagnosisState, Estimate, Inlet, Outlet, Stamps, Stats, Topic};
+use shared::{Delivery, DiagnosisState, Estimate, Inlet, Outlet, Stamps, Stats, topic};
 
 use crate::{ChildGuard, bin, unique_instance};
 
@@ -22,10 +22,13 @@ fn estimate(seq: u64, r: f64) -> Estimate {
             estimate_published_ns: now,
             ..Stamps::default()
         },
-        r_ohm: r,
+        motor: shared::MotorState {
+            r_ohm: r,
+            ke_v_per_rpm: 0.0296,
+            since_change: u64::MAX,
+            ..Default::default()
+        },
         r_norm_ohm: r,
-        since_change: u64::MAX,
-        ke_v_per_rpm: 0.0296,
         updated: 1,
         ..Estimate::default()
     }
@@ -36,9 +39,9 @@ fn stats_come_once_a_second_with_the_class_and_the_latency() {
     let instance = unique_instance();
     let dir = tempfile::tempdir().unwrap();
     let node = shared::ipc::node("cls-test").unwrap();
-    let stats = Inlet::<Stats>::open(&node, &instance, Topic::Stats).unwrap();
+    let stats = Inlet::<Stats>::open(&node, &instance, topic::STATS).unwrap();
     let estimates =
-        Outlet::<Estimate>::open(&node, &instance, Topic::Estimates, Delivery::Lossless).unwrap();
+        Outlet::<Estimate>::open(&node, &instance, topic::ESTIMATES, Delivery::Lossless).unwrap();
     let mut child = ChildGuard::spawn(
         bin()
             .args(["--instance", &instance, "--screen", "off", "--hold", "3", "--model", "paper"])

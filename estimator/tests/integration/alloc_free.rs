@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use estimator::{ModelSettings, MotorEstimator, RlsSettings};
-use shared::alloc_count::{Counting, allocations_in};
+use fdi_testkit::alloc_count::{Counting, allocations_in};
 use shared::{Estimate, Frame};
 
 use crate::{excited, frame};
@@ -129,17 +129,17 @@ fn the_live_steps_allocate_nothing() {
 /// may allocate.
 #[test]
 fn the_iceoryx2_frame_path_allocates_only_iceoryx2s_loan() {
-    use shared::{Delivery, Inlet, Outlet, Topic};
+    use shared::{Delivery, Inlet, Outlet, topic};
     let instance = crate::unique("alloc");
     let node = shared::ipc::node("est-alloc").unwrap();
     // the estimator's ports
-    let frames = Inlet::<Frame>::open(&node, &instance, Topic::Frames).unwrap();
+    let frames = Inlet::<Frame>::open(&node, &instance, topic::FRAMES).unwrap();
     let estimates =
-        Outlet::<Estimate>::open(&node, &instance, Topic::Estimates, Delivery::RealTime).unwrap();
+        Outlet::<Estimate>::open(&node, &instance, topic::ESTIMATES, Delivery::RealTime).unwrap();
     // acquisition's and the classifier's
     let acquisition =
-        Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::RealTime).unwrap();
-    let classifier = Inlet::<Estimate>::open(&node, &instance, Topic::Estimates).unwrap();
+        Outlet::<Frame>::open(&node, &instance, topic::FRAMES, Delivery::RealTime).unwrap();
+    let classifier = Inlet::<Estimate>::open(&node, &instance, topic::ESTIMATES).unwrap();
     let mut sut = MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap();
     let estimator_side = |sut: &mut MotorEstimator| {
         frames.drain_events().unwrap();

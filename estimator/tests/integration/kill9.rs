@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use estimator::Checkpoint;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use shared::{Delivery, Frame, Outlet, Topic};
+use shared::{Delivery, Frame, Outlet, topic};
 
 use crate::{Proc, TempDir, Watchdog, excited, unique, until};
 
@@ -28,7 +28,7 @@ fn checkpoint_survives_kill_9_between_and_during_writes() {
     // One instance throughout: a checkpoint is resumed only by its own instance.
     let instance = unique("kill");
     let frames =
-        Outlet::<Frame>::open(&node, &instance, Topic::Frames, Delivery::RealTime).unwrap();
+        Outlet::<Frame>::open(&node, &instance, topic::FRAMES, Delivery::RealTime).unwrap();
     for cycle in 0..cycles {
         let args = [
             "--instance",

@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use estimator::Checkpoint;
-use shared::{Delivery, Estimate, Frame, Inlet, Outlet, Stamps, Topic};
+use shared::{Delivery, Estimate, Frame, Inlet, Outlet, Stamps, topic};
 
 use crate::{KE, Proc, R, TempDir, Watchdog, excited, frame, unique, until};
 
@@ -17,9 +17,9 @@ struct Rig {
 impl Rig {
     fn open(instance: &str) -> Self {
         let node = shared::ipc::node("est-test").unwrap();
-        let estimates = Inlet::<Estimate>::open(&node, instance, Topic::Estimates).unwrap();
+        let estimates = Inlet::<Estimate>::open(&node, instance, topic::ESTIMATES).unwrap();
         let frames =
-            Outlet::<Frame>::open(&node, instance, Topic::Frames, Delivery::Lossless).unwrap();
+            Outlet::<Frame>::open(&node, instance, topic::FRAMES, Delivery::Lossless).unwrap();
         Self { _node: node, frames, estimates }
     }
 
@@ -141,8 +141,8 @@ fn one_estimate_per_frame_converges_counts_and_resumes_after_sigterm() {
         }
     }
     let last = got.last().unwrap();
-    assert!((last.r_ohm - R).abs() < 1e-3, "R̂ = {}", last.r_ohm);
-    assert!((last.ke_v_per_rpm - KE).abs() < 1e-5, "K̂_E = {}", last.ke_v_per_rpm);
+    assert!((last.motor.r_ohm - R).abs() < 1e-3, "R̂ = {}", last.motor.r_ohm);
+    assert!((last.motor.ke_v_per_rpm - KE).abs() < 1e-5, "K̂_E = {}", last.motor.ke_v_per_rpm);
     let c = last.counters;
     assert_eq!(c.frames, sent.len() as u64);
     assert_eq!(c.lost_frames, lost);
@@ -176,7 +176,7 @@ fn one_estimate_per_frame_converges_counts_and_resumes_after_sigterm() {
     let mut again = Vec::new();
     rig.take(1, &mut again, &mut p);
     let first = again[0];
-    assert!((first.r_ohm - final_theta[0]).abs() < 1e-6, "resumed R̂ = {}", first.r_ohm);
+    assert!((first.motor.r_ohm - final_theta[0]).abs() < 1e-6, "resumed R̂ = {}", first.motor.r_ohm);
     assert_eq!(first.counters.frames, 1);
     assert!(p.stderr().contains("warm start: resumed from checkpoint"), "{}", p.stderr());
 
@@ -212,7 +212,7 @@ fn corrupt_checkpoint_is_warned_about_and_replaced() {
         rig.send(excited(seq));
         rig.take(1, &mut got, &mut p);
     }
-    assert!((got.last().unwrap().r_ohm - R).abs() < 1e-2);
+    assert!((got.last().unwrap().motor.r_ohm - R).abs() < 1e-2);
     assert_eq!(got.last().unwrap().counters.covariance_resets, 0);
 
     // SIGUSR1: P back to P0, seen at the latest on a frame after the signal.

@@ -9,7 +9,7 @@
 //! | table | read by | what |
 //! |---|---|---|
 //! | `[link]` | acquisition | port, baud, period, supervision |
-//! | `[scaling]` | acquisition | raw code → physical units ([`crate::Scaling`]) |
+//! | `[scaling]` | acquisition | raw code → physical units ([`shared::Scaling`]) |
 //! | `[motor]` | estimator | `v_supply` and other facts not on the wire |
 //! | `[estimator]` | estimator | RLS settings, checkpoint |
 //! | `[classifier]` | classifier | model, unknown bound, hysteresis, log |
@@ -182,7 +182,7 @@ impl ConfigFile {
                         )));
                     }
                 };
-                crate::ipc::validate_instance(&name)
+                shared::ipc::validate_instance(&name)
                     .map_err(|e| invalid(format!("[[motor]] number {}: {e}", i + 1)))?;
                 if plant.iter().any(|p: &PlantMotor| p.instance == name) {
                     return Err(invalid(format!(
@@ -319,7 +319,7 @@ impl ConfigFile {
         struct Period {
             period_ms: Option<u8>,
         }
-        let default = crate::protocol::DEFAULT_PERIOD_MS;
+        let default = shared::protocol::DEFAULT_PERIOD_MS;
         match self.root.get("link") {
             None => Ok(default),
             Some(v) => {
@@ -356,7 +356,7 @@ pub fn load_for(instance: &str, explicit: Option<&Path>) -> Result<ConfigFile, C
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::Scaling;
+    use shared::Scaling;
 
     #[test]
     fn missing_table_takes_defaults() {

@@ -16,7 +16,7 @@ use clap::Args;
 #[derive(Debug, Clone, PartialEq, Eq, Args)]
 pub struct Common {
     /// Instance name: services fdi/INSTANCE/….
-    #[arg(long, default_value = crate::DEFAULT_INSTANCE)]
+    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     pub instance: String,
     /// Config file (TOML), read over /etc/fdi/fdi.toml and
     /// /etc/fdi/INSTANCE.toml (later wins); a plant file's `[[motor]]` of
@@ -36,7 +36,7 @@ pub struct Common {
 impl Default for Common {
     fn default() -> Self {
         Self {
-            instance: crate::DEFAULT_INSTANCE.to_owned(),
+            instance: shared::DEFAULT_INSTANCE.to_owned(),
             config: None,
             state_dir: None,
             lossless: false,
@@ -154,7 +154,7 @@ pub struct BoardSimArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Instance name: the truth goes out on fdi/INSTANCE/truth.
-    #[arg(long, default_value = crate::DEFAULT_INSTANCE)]
+    #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     pub instance: String,
     /// Do not publish the truth channel.
     #[arg(long)]
@@ -176,7 +176,7 @@ impl Default for BoardSimArgs {
             scenario: "paper-1".into(),
             profile: "paper".into(),
             seed: 1,
-            instance: crate::DEFAULT_INSTANCE.into(),
+            instance: shared::DEFAULT_INSTANCE.into(),
             no_truth: false,
             linger: 10.0,
             duration: None,

@@ -1,8 +1,8 @@
 //! Latency histograms per stage and end to end (SPEC §6), from the stamps a
 //! diagnosis carries: hdrhistogram, ns resolution, 3 significant digits.
 
-use crate::Stamps;
 use hdrhistogram::Histogram;
+use shared::Stamps;
 
 /// The stages of one frame's way through the system.
 pub const STAGES: [&str; 8] = [
@@ -42,11 +42,11 @@ pub fn stage_ns(s: &Stamps, sample_ns: u64, received_ns: u64) -> [u64; 8] {
 }
 
 /// The percentiles of `h` (all 0 when it is empty).
-pub fn summary(h: &Histogram<u64>) -> crate::LatencySummary {
+pub fn summary(h: &Histogram<u64>) -> shared::LatencySummary {
     if h.is_empty() {
-        return crate::LatencySummary::default();
+        return shared::LatencySummary::default();
     }
-    crate::LatencySummary {
+    shared::LatencySummary {
         count: h.len(),
         p50_ns: h.value_at_quantile(0.5),
         p99_ns: h.value_at_quantile(0.99),
@@ -71,12 +71,12 @@ pub struct Latency {
 
 impl Latency {
     /// The end-to-end percentiles of the whole run.
-    pub fn e2e_total(&self) -> crate::LatencySummary {
+    pub fn e2e_total(&self) -> shared::LatencySummary {
         summary(&self.total[E2E])
     }
 
     /// The end-to-end percentiles of the current interval.
-    pub fn e2e_interval(&self) -> crate::LatencySummary {
+    pub fn e2e_interval(&self) -> shared::LatencySummary {
         summary(&self.interval[E2E])
     }
 
@@ -144,7 +144,7 @@ mod tests {
         let s = Stamps {
             sample_ns: 0,
             first_byte_ns: 600_000,
-            last_byte_ns: crate::protocol::FRAME_WIRE_NS,
+            last_byte_ns: shared::protocol::FRAME_WIRE_NS,
             frame_published_ns: 5_800_000,
             frame_received_ns: 5_900_000,
             estimate_published_ns: 5_950_000,

@@ -4,9 +4,9 @@
 //!
 //! ```ignore
 //! #[global_allocator]
-//! static ALLOC: shared::alloc_count::Counting = shared::alloc_count::Counting;
+//! static ALLOC: fdi_testkit::alloc_count::Counting = fdi_testkit::alloc_count::Counting;
 //!
-//! assert_eq!(shared::alloc_count::allocations_in(|| hot_path()), 0);
+//! assert_eq!(fdi_testkit::alloc_count::allocations_in(|| hot_path()), 0);
 //! ```
 
 use std::alloc::{GlobalAlloc, Layout, System};

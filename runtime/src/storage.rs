@@ -550,7 +550,7 @@ impl RotatingLog {
 }
 
 fn shared_now() -> u64 {
-    crate::monotonic_ns()
+    shared::monotonic_ns()
 }
 
 /// The length of `file` up to and including its last newline (0 if none).
@@ -672,10 +672,10 @@ impl<T: Send + 'static> LogThread<T> {
                 // Real time: never woken by the producer. Every
                 // DRAIN_INTERVAL_NS (absolute time) take what is queued, in
                 // batches; a producer's send is then a queue push only.
-                let mut next = crate::monotonic_ns();
+                let mut next = shared::monotonic_ns();
                 'run: loop {
                     next += DRAIN_INTERVAL_NS;
-                    let _ = crate::sleep_until_ns(next);
+                    let _ = shared::sleep_until_ns(next);
                     loop {
                         match rx.try_recv() {
                             Ok(first) => write(first, &rx, &mut buf),
@@ -684,7 +684,7 @@ impl<T: Send + 'static> LogThread<T> {
                         }
                     }
                     // Behind by more than a tick (a slow disk): no burst of catch-up ticks.
-                    next = next.max(crate::monotonic_ns().saturating_sub(DRAIN_INTERVAL_NS));
+                    next = next.max(shared::monotonic_ns().saturating_sub(DRAIN_INTERVAL_NS));
                 }
             }
             if let Err(e) = log.sync() {
