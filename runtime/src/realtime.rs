@@ -27,17 +27,23 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Real-time wishes of one process (a `realtime` sub-table of its config
-/// table, e.g. `[estimator.realtime]`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+/// Real time of the process's frame thread (a `realtime` sub-table of its
+/// config table, e.g. `[estimator.realtime]`). The units allow SCHED_FIFO up
+/// to 95 and mlockall without root (LimitRTPRIO=95, LimitMEMLOCK=infinity);
+/// a wish the system refuses is a warning in the journal, never an exit.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(default, deny_unknown_fields)]
 pub struct Realtime {
-    /// CPU to pin the frame thread to; any online CPU, isolated ones
-    /// included. By default, none (the scheduler decides).
+    /// CPU to pin the frame thread to, isolated ones included (none: the
+    /// scheduler decides).
+    #[schemars(example = 1)]
     pub cpu: Option<usize>,
-    /// SCHED_FIFO priority of the frame thread, 1–99. By default, none (SCHED_OTHER).
+    /// SCHED_FIFO priority of the frame thread, 1–99 (none: SCHED_OTHER).
+    #[schemars(example = 50)]
     pub fifo_priority: Option<i32>,
-    /// Lock all current and future pages in memory. By default, false.
+    /// lock all pages of the process in memory.
     pub mlockall: bool,
 }
 

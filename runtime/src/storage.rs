@@ -42,15 +42,24 @@ pub const MIN_FILES_IN_BUDGET: u64 = 8;
 /// state directory (checkpoint, warm state) are counted at their size.
 pub const LOG_EXTENSIONS: [&str; 3] = ["csv", "hlog", "log"];
 
-/// The `[storage]` table.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// The disk budget of an instance's logs. Read by every process that
+/// writes logs; a full disk pauses a log, never a process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct StorageConfig {
-    /// Most bytes the instance keeps in its state directory, logs current
-    /// and rotated together. By default, 1 GiB.
+    /// bytes, most the instance keeps in its state directory, logs current
+    /// and rotated together (1073741824 = 1 GiB); at least 8 × file_bytes.
     pub max_bytes: u64,
-    /// Size at which a log is rotated. By default, 64 MiB.
+    /// bytes, size at which a log is rotated (67108864 = 64 MiB); at least 4096.
     pub file_bytes: u64,
+}
+
+impl crate::config::Table for StorageConfig {
+    const NAME: &'static str = "storage";
+
+    fn validate(&self) -> Result<(), String> {
+        StorageConfig::validate(self).map_err(|e| e.0)
+    }
 }
 
 impl Default for StorageConfig {

@@ -7,19 +7,22 @@ use serde::{Deserialize, Serialize};
 
 use crate::protocol::{CODE_MAX, RawFrame};
 
-/// Scale factors of one board. Every field has the SPEC §2 value as default.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// Raw frame codes to physical units: the scale factors of one board, by
+/// default the protocol's own. Read by acquisition; the estimator's
+/// checkpoint records them (a checkpoint made under other scaling is not
+/// resumed).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Scaling {
-    /// Phase-current code that means 0 A. By default, 512.
+    /// ADC code, phase-current code that means 0 A.
     pub phase_zero_code: f64,
-    /// Amps per phase-current code. By default, 0.02 A.
+    /// A per code, phase current.
     pub phase_amps_per_code: f64,
-    /// Amps per bridge-current code (0 = 0 A). By default, 0.01 A.
+    /// A per code, bridge current i_b (code 0 = 0 A).
     pub bridge_amps_per_code: f64,
-    /// PWM byte that means duty 1. By default, 255.
+    /// PWM byte that means duty 1.
     pub pwm_full_scale: f64,
-    /// rpm per speed count. By default, 4 rpm.
+    /// rpm per speed count.
     pub rpm_per_count: f64,
 }
 
