@@ -443,7 +443,7 @@ mod tests {
             }
             changed
         };
-        assert_eq!(line(&mut sut, 4, 300), []);
+        assert!(line(&mut sut, 4, 300).is_empty());
         assert_eq!(next(&mut sut), (DiagnosisState::Ok, 1));
         assert!((sut.line().ber() - 1e-3).abs() < 2e-4, "{}", sut.line().ber());
         // BER 1e-2 (29 of 50 frames fail): degraded within seconds
