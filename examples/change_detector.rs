@@ -13,7 +13,7 @@
 //! system (`fdi bench diagnosis` does that).
 
 use acquisition::sim::{Board, Profile, Scenario};
-use estimator::{ModelSettings, MotorEstimator, Observation, RlsSettings};
+use estimator::{MotorEstimator, Observation, Settings};
 use shared::Scaling;
 
 fn arg<T: std::str::FromStr>(k: usize, default: T) -> T {
@@ -25,19 +25,19 @@ fn arg<T: std::str::FromStr>(k: usize, default: T) -> T {
 fn main() {
     let (from, to, seed, seconds): (u32, u32, u64, f64) =
         (arg(1, 0), arg(2, 1), arg(3, 1), arg(4, 400.0));
-    let mut model = ModelSettings::default();
+    let mut settings = Settings::default();
     let env = |var: &str| {
         std::env::var(var)
             .ok()
             .map(|v| v.parse::<f64>().unwrap_or_else(|_| panic!("{var}={v:?} is not a number")))
     };
     if let Some(h) = env("CD_THRESHOLD") {
-        model.change.threshold = h;
-        model.load_change.threshold = h;
+        settings.model.change.threshold = h;
+        settings.model.load_change_threshold = h;
     }
     if let Some(k) = env("CD_DRIFT") {
-        model.change.drift = k;
-        model.load_change.drift = k;
+        // both channels' (the load detector takes the electrical one's)
+        settings.model.change.drift = k;
     }
     let text = format!(
         "duration_s = {seconds}\n[[fault]]\nat_s = 0.0\nclass = {from}\n[[fault]]\nat_s = 200.0\nclass = {to}\n"
@@ -45,7 +45,7 @@ fn main() {
     let scenario = Scenario::parse(&text, "change-detector").expect("a valid scenario");
     let mut board = Board::new(Profile::paper(), scenario, seed, 20);
     let scaling = Scaling::default();
-    let mut est = MotorEstimator::new(RlsSettings::default(), model).expect("valid settings");
+    let mut est = MotorEstimator::new(settings).expect("valid settings");
     let mut seen = (0, 0);
     let mut highest = [0.0f64; 2];
     let mut seq = 0u64;

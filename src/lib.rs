@@ -3,31 +3,27 @@
 //!
 //! ```text
 //! board-sim ──pty──▶ acquisition ──▶ estimator ──▶ classifier ──▶ screen + diagnosis.csv
+//!      │                                                   └──▶ plant-link ──▶ MQTT (when [mqtt] host is set)
 //!      └──────────── truth ───────────────────────────────┐
 //!                                                  fdi (this crate): timeline, latency
 //! ```
 //!
-//! - [`system::run`] runs one instance (the demo, `fdi run --port`): in
-//!   simulation it watches the frames, diagnoses and truth; it stops
-//!   everything cleanly and writes the summary ([`report`]).
-//! - [`fleet`] runs many (a plant file, `fdi bench latency --motors N`).
-//! - [`supervise`] starts, restarts and holds back one instance's
-//!   processes, the same for both.
-//! - [`check`] tells an installer what an instance still lacks (`fdi check`).
-//! - [`procs`] finds, starts and stops the process binaries.
-//! - [`plots`] draws the run as PNG (the paper's Fig. 8 and 9, and the latency).
+//! The crate by concern; each uses only the ones above it:
+//!
+//! - [`orchestra`]: one instance plan ([`orchestra::Plan`]: acquisition,
+//!   estimator, classifier, plant-link when configured, board-sim in the
+//!   lab), the supervisor, running one instance (`fdi run --port`) and many
+//!   (a plant file).
+//! - [`lab`]: the system on board-sim, measured: the demo, the benchmarks,
+//!   the truth join, the timeline, the summaries and the plots.
+//! - [`ops`]: `fdi check`, `fdi top`, `fdi units`.
+//!
+//! `main.rs` parses the command line and dispatches to these.
 #![warn(missing_docs)]
 
-/// The latency histograms and their `.hlog` live in `shared` (the classifier keeps them).
+/// The latency histograms and their `.hlog` live in `runtime` (the classifier keeps them).
 pub use runtime::{hlog, latency};
 
-pub mod bench;
-pub mod check;
-pub mod fleet;
-pub mod plots;
-pub mod procs;
-pub mod report;
-pub mod stream;
-pub mod supervise;
-pub mod system;
-pub mod top;
+pub mod lab;
+pub mod ops;
+pub mod orchestra;

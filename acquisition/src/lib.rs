@@ -9,11 +9,6 @@
 //! - [`transport`]: the serial line behind the [`transport::Transport`] trait.
 #![warn(missing_docs)]
 
-/// Logs to stderr (`runtime::logging`, info by default; `RUST_LOG` filters).
-pub fn init_logging() {
-    runtime::logging::init("info");
-}
-
 pub mod master;
 pub mod sim;
 pub mod transport;

@@ -1,41 +1,41 @@
-//! The `[classifier]` table of the config file, the command-line overrides,
-//! and the [`Settings`] a run uses.
+//! The `[classifier]` table ([`ClassifierConfig`]), its one resolver
+//! ([`resolve`]) and the [`Settings`] a run uses.
 //!
-//! ```toml
-//! [classifier]
-//! model = "default"            # "default" (trained on board-sim), "paper" (Table 4 on R) or a model file, relative to the config file
-//! credible_posterior = 0.999   # a class is named only when its posterior reaches this
-//! settle_ms = 10000            # this long after a change, "no class credible" means unknown
-//! unknown_probability = 0.999  # χ² quantile p for the unknown bound
-//! # unknown_mahalanobis2 = 12.0  # or an explicit bound on r²
-//! hold_estimates = 50          # consecutive estimates before a class is reported
-//! log = "diagnosis.csv"        # diagnosis log, relative to the config file; <state dir>/diagnosis.csv by default
-//! stale_after_ms = 2000        # no updated estimate for this long: state "stale"
-//! undetected_max = 2e-4        # more frames per frame estimated to pass the checksum altered: state "degraded"; 0: never
-//! line_window_s = 60           # time constant of the line's error rates (s)
-//! screen = "auto"              # auto | tui | plain | off
-//! lossless = false             # publish diagnoses with back-pressure (fast test runs)
-//! chart_span_s = 600           # dashboard chart span \[s\]
+//! [`resolve`] is what the classifier's `main` calls, and what `fdi check`
+//! and the launcher call to refuse an instance's classifier settings before
+//! any process starts:
 //!
-//! [classifier.realtime]        # runtime::Realtime
-//! cpu = 1
+//! ```text
+//! ConfigFile (defaults, /etc/fdi/fdi.toml, /etc/fdi/<instance>.toml, --config, [[motor]])
+//!   + the flags that are keys (apply_flags: --model, --log, --screen, --hold, --unknown-p, --lossless)
+//!   → ConfigFile::get::<ClassifierConfig>() (unknown keys, types, ClassifierConfig's validate)
+//!   → the model loaded, the unknown bound, the log path, [link] period_ms, [storage]
+//!   → Settings
 //! ```
+//!
+//! A relative `model` or `log` from a config file is taken from the
+//! directory of the config file read last; one from a flag, from the
+//! working directory.
 
 use std::path::{Path, PathBuf};
 
-use runtime::{Realtime, StorageConfig};
+use runtime::args::ClassifierArgs;
+use runtime::config::{Origin, Table};
+use runtime::{ConfigError, ConfigFile, Realtime, StorageConfig};
 use serde::{Deserialize, Serialize};
 use shared::Delivery;
+use shared::line::LineQualitySettings;
 
 use crate::error::ModelError;
-use crate::hysteresis::DEFAULT_HOLD;
 use crate::model::Model;
 
 /// Where the classifier shows what it does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum ScreenMode {
-    /// The dashboard if stdout is a terminal, else plain lines. The default.
+    /// The dashboard if stdout is a terminal, else plain lines.
     #[default]
     Auto,
     /// The ratatui dashboard.
@@ -62,46 +62,53 @@ impl ScreenMode {
     }
 }
 
-/// The `[classifier]` table. Every key is optional.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Bayes classification, hysteresis and the diagnosis log. Read by the
+/// classifier.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ClassifierConfig {
-    /// `default` (the built-in model trained on board-sim's paper motor),
-    /// `paper` (the built-in Table 4 model) or a model file. By default, `default`.
+    /// "default" (built in, trained on board-sim's paper motor), "paper"
+    /// (Table 4 on R) or a model file, relative to the directory of the
+    /// config file read last.
     pub model: String,
-    /// Posterior a class must reach to be named. By default, 0.999.
+    /// posterior a class must reach to be named, in (0, 1].
     pub credible_posterior: f64,
-    /// Time after a detected change (ms) past which an estimate that names
-    /// no class credibly is `unknown` rather than `changing`. By default, 10 000.
+    /// ms after a detected change past which "no class credible" means
+    /// unknown.
     pub settle_ms: u64,
-    /// p of the χ² quantile that bounds the squared Mahalanobis distance to
-    /// the nearest class; past it the estimate is "unknown". In (0, 1]; 1
-    /// never says unknown. By default, 0.999 (10.828 for d = 1, 13.816 for d = 2).
+    /// p in (0, 1] of the χ² quantile bounding r² (squared Mahalanobis
+    /// distance to the nearest class); past it: unknown; 1 never says
+    /// unknown.
     pub unknown_probability: f64,
-    /// An explicit bound on r² instead of the χ² quantile. By default, none.
+    /// explicit bound on r² (positive, or inf) instead of the χ² quantile
+    /// of unknown_probability (13.816 for two features, 10.828 for one);
+    /// the flag --unknown-p wins over it.
+    #[schemars(example = 13.816)]
     pub unknown_mahalanobis2: Option<f64>,
-    /// Consecutive estimates a new class (or unknown) must hold before it is
-    /// reported. By default, 50 (1 s at 20 ms).
+    /// estimates in a row a new class (or unknown) must hold before it is
+    /// reported, at least 1.
     pub hold_estimates: u32,
-    /// The diagnosis log file. By default, `diagnosis.csv` in the
-    /// instance's state directory.
+    /// diagnosis log, relative to the directory of the config file read
+    /// last; none: diagnosis.csv in the instance's state directory
+    /// (`/var/lib/fdi/<instance>` for the units).
+    #[schemars(example = "/var/lib/fdi/motor0/diagnosis.csv")]
     pub log: Option<PathBuf>,
-    /// No updated estimate for this long (ms) makes the diagnosis `stale`.
-    /// By default, 2000.
+    /// ms without an updated estimate before the diagnosis is "stale", at
+    /// least 1.
     pub stale_after_ms: u64,
-    /// Estimated frames per frame that pass every check altered, above
-    /// which the diagnosis is `degraded`; 0 never degrades. By default, 2·10⁻⁴.
+    /// per frame, estimated frames that pass the checksum altered above
+    /// which the diagnosis is "degraded", below 1; 0: never.
     pub undetected_max: f64,
-    /// Time constant over which the line's error rates are taken (s). By
-    /// default, 60.
+    /// s, time constant of the line's error rates, at least 1.
     pub line_window_s: f64,
-    /// Screen mode. By default, auto.
+    /// auto | tui | plain | off; the unit passes --screen off.
     pub screen: ScreenMode,
-    /// Publish diagnoses losslessly (back-pressure), for fast runs. By default, false.
+    /// publish diagnoses with back-pressure (fast test runs only, never on
+    /// a real board).
     pub lossless: bool,
-    /// Span of the dashboard's R̂ and K̂_E charts \[s\]. By default, 600.
+    /// s, span of the dashboard's R̂ and K̂_E charts (10 at least).
     pub chart_span_s: u32,
-    /// Core pinning, SCHED_FIFO, mlockall. By default, none.
+    /// real time of the classifier's frame thread.
     pub realtime: Realtime,
 }
 
@@ -109,16 +116,23 @@ impl Default for ClassifierConfig {
     fn default() -> Self {
         Self {
             model: "default".to_owned(),
-            credible_posterior: crate::diagnoser::DEFAULT_CREDIBLE_POSTERIOR,
-            settle_ms: crate::diagnoser::DEFAULT_SETTLE_MS,
+            credible_posterior: 0.95,
+            settle_ms: 10_000,
             unknown_probability: 0.999,
             unknown_mahalanobis2: None,
-            hold_estimates: DEFAULT_HOLD,
+            // 1 s at the paper's 20 ms
+            hold_estimates: 50,
             log: None,
-            stale_after_ms: crate::diagnoser::DEFAULT_STALE_AFTER_MS,
-            undetected_max: crate::diagnoser::DEFAULT_UNDETECTED_MAX,
+            stale_after_ms: 2000,
+            // After a change the estimate rests on the frames since, and the
+            // gate, which tests a frame against the prediction, is weakest
+            // while P is large: an undetected error among the settle time's
+            // 500 frames (10 s) can then name a class. At 2·10⁻⁴ the chance
+            // of one among them is under 10 %. A bit-error rate of 10⁻³ gives
+            // 9·10⁻⁵ (the class is reported), 3·10⁻³ gives 6·10⁻⁴ (degraded).
+            undetected_max: 2e-4,
             // the line's default window, in seconds at the default period
-            line_window_s: shared::line::LineQualitySettings::default().window_frames
+            line_window_s: LineQualitySettings::default().window_frames
                 * shared::protocol::DEFAULT_PERIOD_S,
             screen: ScreenMode::Auto,
             lossless: false,
@@ -128,271 +142,342 @@ impl Default for ClassifierConfig {
     }
 }
 
-/// Command-line values that override the config file (`None`: keep it).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Overrides {
-    /// `--model`.
-    pub model: Option<String>,
-    /// `--log`.
-    pub log: Option<PathBuf>,
-    /// `--lossless` (only turns it on).
-    pub lossless: bool,
-    /// `--screen`.
-    pub screen: Option<ScreenMode>,
-    /// `--hold`.
-    pub hold: Option<u32>,
-    /// `--unknown-p`.
-    pub unknown_probability: Option<f64>,
+impl Table for ClassifierConfig {
+    const NAME: &'static str = "classifier";
+
+    fn validate(&self) -> Result<(), String> {
+        let p = self.unknown_probability;
+        if !(p > 0.0 && p <= 1.0) {
+            return Err(format!("unknown_probability = {p}: must be in (0, 1], e.g. 0.999"));
+        }
+        if let Some(b) = self.unknown_mahalanobis2
+            && (b.is_nan() || b <= 0.0)
+        {
+            return Err(format!(
+                "unknown_mahalanobis2 = {b}: must be a positive squared distance (or inf)"
+            ));
+        }
+        if self.stale_after_ms == 0 {
+            return Err("stale_after_ms = 0: must be at least 1 ms, e.g. 2000".to_owned());
+        }
+        let u = self.undetected_max;
+        if !(0.0..1.0).contains(&u) {
+            return Err(format!(
+                "undetected_max = {u}: must be a rate per frame in [0, 1), e.g. 2e-4 (0: never degraded)"
+            ));
+        }
+        let w = self.line_window_s;
+        if !(w >= 1.0 && w.is_finite()) {
+            return Err(format!("line_window_s = {w}: must be at least 1 s, e.g. 60"));
+        }
+        if self.hold_estimates == 0 {
+            return Err(
+                "hold_estimates = 0: must be at least 1 (1: report every estimate's own class)"
+                    .to_owned(),
+            );
+        }
+        let c = self.credible_posterior;
+        if !(c > 0.0 && c <= 1.0) {
+            return Err(format!("credible_posterior = {c}: must be in (0, 1], e.g. 0.95"));
+        }
+        self.realtime
+            .validate("classifier.realtime")
+            .map_err(|e| format!("realtime: {}", e.message))
+    }
 }
 
-/// A setting that cannot be used.
+/// Settings that cannot be used: the configuration (a file, a flag) or the
+/// model it names.
 #[derive(Debug, thiserror::Error)]
 pub enum SettingsError {
+    /// A table is not valid (`[classifier]`, `[link] period_ms`, `[storage]`).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     /// The model cannot be loaded.
     #[error(transparent)]
     Model(#[from] ModelError),
-    /// A value out of range.
-    #[error("{key} = {value}: {message}")]
-    Value {
-        /// The config key / flag.
-        key: &'static str,
-        /// The value given.
-        value: String,
-        /// What is allowed.
-        message: &'static str,
-    },
 }
 
-/// Everything one run of the classifier process uses.
+/// Everything one run of the classifier process uses: the `[classifier]`
+/// table as resolved, and what follows from it and from the other tables.
 #[derive(Debug, Clone)]
 pub struct Settings {
     /// `fdi/<instance>/…`.
     pub instance: String,
-    /// The model.
+    /// The `[classifier]` table: every layer of the configuration, then the flags.
+    pub config: ClassifierConfig,
+    /// The model `config.model` names, loaded.
     pub model: Model,
-    /// Bound on the nearest class's r².
+    /// Bound on the nearest class's r²: `config.unknown_mahalanobis2`, or
+    /// the χ² quantile of `config.unknown_probability` (always so when
+    /// `--unknown-p` is given).
     pub unknown_bound: f64,
-    /// Hysteresis hold in estimates.
-    pub hold: u32,
-    /// Posterior a class must reach.
-    pub credible_posterior: f64,
-    /// Settle time after a change (ms).
-    pub settle_ms: u64,
-    /// Diagnosis log.
+    /// The diagnosis log: `config.log` resolved, else `diagnosis.csv` in
+    /// the state directory.
     pub log: PathBuf,
     /// The instance's state directory (warm state, logs).
     pub state_dir: PathBuf,
     /// `[storage]`.
     pub storage: StorageConfig,
-    /// Stale time (ms).
-    pub stale_after_ms: u64,
-    /// Bound on estimated undetected frames per frame (0: never degraded).
-    pub undetected_max: f64,
-    /// How the line's rates are followed.
-    pub line: shared::line::LineQualitySettings,
-    /// Frame period (ms) (`[link] period_ms`): one estimate per period.
-    pub period_ms: u64,
-    /// How diagnoses are published.
-    pub delivery: Delivery,
-    /// Screen, already resolved (never [`ScreenMode::Auto`]).
+    /// Frame period (ms), `[link] period_ms`: one estimate per period.
+    pub period_ms: u8,
+    /// `config.screen`, already resolved (never [`ScreenMode::Auto`]).
     pub screen: ScreenMode,
-    /// Chart span \[s\].
-    pub chart_span_s: u32,
-    /// Real-time wishes.
-    pub realtime: Realtime,
 }
 
 impl Settings {
-    /// Merges `config` and `overrides` and loads the model. Relative paths in
-    /// the config file are taken relative to `config_dir`; those on the
-    /// command line relative to the working directory.
-    pub fn resolve(
-        instance: &str,
-        config: &ClassifierConfig,
-        config_dir: Option<&Path>,
-        overrides: &Overrides,
-        state_dir: &Path,
-    ) -> Result<Self, SettingsError> {
-        let rel = |p: &Path| match config_dir {
-            Some(dir) if p.is_relative() => dir.join(p),
-            _ => p.to_owned(),
-        };
-        let model = match &overrides.model {
-            Some(m) => Model::open(m)?,
-            None if Model::is_builtin(&config.model) => Model::open(&config.model)?,
-            None => Model::load(&rel(Path::new(&config.model)))?,
-        };
-        let p = overrides.unknown_probability.unwrap_or(config.unknown_probability);
-        if !(p > 0.0 && p <= 1.0) {
-            return Err(SettingsError::Value {
-                key: "unknown_probability",
-                value: p.to_string(),
-                message: "must be in (0, 1], e.g. 0.999",
-            });
-        }
-        let unknown_bound = match (overrides.unknown_probability, config.unknown_mahalanobis2) {
-            (None, Some(b)) => {
-                if b.is_nan() || b <= 0.0 {
-                    return Err(SettingsError::Value {
-                        key: "unknown_mahalanobis2",
-                        value: b.to_string(),
-                        message: "must be a positive squared distance (or inf)",
-                    });
-                }
-                b
-            }
-            _ => model.chi2_bound(p),
-        };
-        if config.stale_after_ms == 0 {
-            return Err(SettingsError::Value {
-                key: "stale_after_ms",
-                value: "0".to_owned(),
-                message: "must be at least 1 ms, e.g. 2000",
-            });
-        }
-        if !(config.undetected_max >= 0.0 && config.undetected_max < 1.0) {
-            return Err(SettingsError::Value {
-                key: "undetected_max",
-                value: config.undetected_max.to_string(),
-                message: "must be a rate per frame in [0, 1), e.g. 2e-4 (0: never degraded)",
-            });
-        }
-        if !(config.line_window_s >= 1.0 && config.line_window_s.is_finite()) {
-            return Err(SettingsError::Value {
-                key: "line_window_s",
-                value: config.line_window_s.to_string(),
-                message: "must be at least 1 s, e.g. 60",
-            });
-        }
-        let hold = overrides.hold.unwrap_or(config.hold_estimates);
-        if hold == 0 {
-            return Err(SettingsError::Value {
-                key: "hold_estimates",
-                value: "0".to_owned(),
-                message: "must be at least 1 (1: report every estimate's own class)",
-            });
-        }
-        let credible = config.credible_posterior;
-        if !(credible > 0.0 && credible <= 1.0) {
-            return Err(SettingsError::Value {
-                key: "credible_posterior",
-                value: credible.to_string(),
-                message: "must be in (0, 1], e.g. 0.999",
-            });
-        }
-        Ok(Self {
-            instance: instance.to_owned(),
-            model,
-            unknown_bound,
-            hold,
-            credible_posterior: credible,
-            settle_ms: config.settle_ms,
-            log: overrides
-                .log
-                .clone()
-                .or_else(|| config.log.as_deref().map(rel))
-                .unwrap_or_else(|| state_dir.join("diagnosis.csv")),
-            state_dir: state_dir.to_owned(),
-            storage: StorageConfig::default(),
-            stale_after_ms: config.stale_after_ms,
-            undetected_max: config.undetected_max,
-            line: shared::line::LineQualitySettings {
-                window_frames: config.line_window_s * 1000.0
-                    / f64::from(shared::protocol::DEFAULT_PERIOD_MS),
-                ..Default::default()
-            },
-            period_ms: u64::from(shared::protocol::DEFAULT_PERIOD_MS),
-            delivery: if overrides.lossless || config.lossless {
-                Delivery::Lossless
-            } else {
-                Delivery::RealTime
-            },
-            screen: overrides.screen.unwrap_or(config.screen).resolve(),
-            chart_span_s: config.chart_span_s.max(10),
-            realtime: config.realtime,
-        })
+    /// How diagnoses are published (`config.lossless`).
+    pub fn delivery(&self) -> Delivery {
+        if self.config.lossless { Delivery::Lossless } else { Delivery::RealTime }
     }
+
+    /// How the line's rates are followed: `config.line_window_s` in frames
+    /// of this instance's period.
+    pub fn line(&self) -> LineQualitySettings {
+        LineQualitySettings {
+            window_frames: self.config.line_window_s * 1000.0 / f64::from(self.period_ms.max(1)),
+            ..LineQualitySettings::default()
+        }
+    }
+
+    /// The dashboard's chart span (s): `config.chart_span_s`, 10 at least.
+    pub fn chart_span_s(&self) -> u32 {
+        self.config.chart_span_s.max(10)
+    }
+}
+
+/// Adds the flags of `args` that are `[classifier]` keys to `file` as its
+/// last layer (`ConfigFile::set_flag`): `--model`, `--log`, `--screen`,
+/// `--hold`, `--unknown-p`, and `--lossless` when given. What [`resolve`]
+/// does first; for showing the effective configuration with its origins.
+pub fn apply_flags(file: &mut ConfigFile, args: &ClassifierArgs) {
+    const T: &str = ClassifierConfig::NAME;
+    if let Some(m) = &args.model {
+        file.set_flag(T, "model", m.as_str(), "--model");
+    }
+    if let Some(l) = &args.log {
+        file.set_flag(T, "log", l.to_string_lossy().as_ref(), "--log");
+    }
+    if let Some(name) = args.screen.and_then(|s| clap::ValueEnum::to_possible_value(&s)) {
+        file.set_flag(T, "screen", name.get_name(), "--screen");
+    }
+    if let Some(h) = args.hold {
+        file.set_flag(T, "hold_estimates", i64::from(h), "--hold");
+    }
+    if let Some(p) = args.unknown_p {
+        file.set_flag(T, "unknown_probability", p, "--unknown-p");
+    }
+    if args.common.lossless {
+        file.set_flag(T, "lossless", true, "--lossless");
+    }
+}
+
+/// The classifier's settings for the instance of `args`, from `file` (the
+/// instance's configuration, [`runtime::config::load_for`]) and the flags
+/// of `args`; `state_dir` is the instance's state directory (where the log
+/// goes by default; nothing is written there). Checks every key, loads the
+/// model, reads the frame period (`[link] period_ms`) and `[storage]`: all
+/// that can be wrong with a classifier's inputs fails here, one line.
+pub fn resolve(
+    file: &ConfigFile,
+    args: &ClassifierArgs,
+    state_dir: &Path,
+) -> Result<Settings, SettingsError> {
+    let mut file = file.clone();
+    apply_flags(&mut file, args);
+    let config: ClassifierConfig = file.get()?;
+    let from_flag =
+        |key: &str| matches!(file.origin_of(&[ClassifierConfig::NAME, key]), Origin::Flag(_));
+    let base = file.files().last().and_then(Path::parent);
+    let from_file = |p: &Path| match base {
+        Some(dir) if p.is_relative() => dir.join(p),
+        _ => p.to_owned(),
+    };
+    let model = if from_flag("model") || Model::is_builtin(&config.model) {
+        Model::open(&config.model)?
+    } else {
+        Model::load(&from_file(Path::new(&config.model)))?
+    };
+    let unknown_bound = match config.unknown_mahalanobis2 {
+        Some(b) if !from_flag("unknown_probability") => b,
+        _ => model.chi2_bound(config.unknown_probability),
+    };
+    let log = match &config.log {
+        Some(l) if from_flag("log") => l.clone(),
+        Some(l) => from_file(l),
+        None => state_dir.join("diagnosis.csv"),
+    };
+    Ok(Settings {
+        instance: args.common.instance.clone(),
+        model,
+        unknown_bound,
+        log,
+        state_dir: state_dir.to_owned(),
+        storage: file.storage()?,
+        period_ms: file.period_ms()?,
+        screen: config.screen.resolve(),
+        config,
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use runtime::args::Screen;
+
+    fn args(instance: &str) -> ClassifierArgs {
+        ClassifierArgs {
+            common: runtime::args::Common::for_instance(instance),
+            ..ClassifierArgs::default()
+        }
+    }
+
+    fn file(text: &str) -> ConfigFile {
+        ConfigFile::parse(Path::new("/etc/fdi/x.toml"), text).unwrap()
+    }
 
     #[test]
     fn defaults_are_the_trained_model_and_chi2_bound() {
-        let sut = Settings::resolve(
-            "m",
-            &ClassifierConfig::default(),
-            None,
-            &Overrides::default(),
-            Path::new("/s"),
-        )
-        .unwrap();
+        let sut = resolve(&ConfigFile::empty(), &args("m"), Path::new("/s")).unwrap();
+        assert_eq!(sut.instance, "m");
         assert_eq!(sut.model.name(), "default");
         assert_eq!(sut.model.dim(), 2);
         assert!((sut.unknown_bound - 13.816).abs() < 1e-3);
-        assert_eq!(sut.credible_posterior, 0.95);
-        assert_eq!(sut.hold, 50);
-        assert_eq!(sut.delivery, Delivery::RealTime);
+        assert_eq!(sut.config, ClassifierConfig::default());
+        assert_eq!(sut.config.credible_posterior, 0.95);
+        assert_eq!(sut.config.hold_estimates, 50);
+        assert_eq!(sut.delivery(), Delivery::RealTime);
         assert_eq!(sut.log, Path::new("/s/diagnosis.csv"));
-        assert_eq!(sut.stale_after_ms, 2000);
+        assert_eq!(sut.config.stale_after_ms, 2000);
+        assert_eq!(sut.period_ms, shared::protocol::DEFAULT_PERIOD_MS);
+        assert_eq!(sut.storage, StorageConfig::default());
+        assert_eq!(sut.line(), LineQualitySettings::default());
+        assert_eq!(sut.chart_span_s(), 600);
     }
 
     #[test]
-    fn flags_override_config_and_paths_are_relative_to_it() {
-        let cfg = runtime::ConfigFile::parse(
-            Path::new("/etc/fdi/x.toml"),
-            "[classifier]\nhold_estimates = 7\nlog = \"d.csv\"\nscreen = \"off\"\nunknown_mahalanobis2 = 20.0\n[classifier.realtime]\ncpu = 0\n",
-        )
-        .unwrap();
-        let table: ClassifierConfig = cfg.table("classifier").unwrap();
-        let sut = Settings::resolve(
-            "m",
-            &table,
-            Some(Path::new("/etc/fdi")),
-            &Overrides::default(),
-            Path::new("/s"),
-        )
-        .unwrap();
-        assert_eq!(sut.hold, 7);
+    fn keys_come_from_the_file_and_relative_paths_from_its_directory() {
+        let f = file(
+            "[classifier]\nhold_estimates = 7\nlog = \"d.csv\"\nscreen = \"off\"\nunknown_mahalanobis2 = 20.0\nchart_span_s = 3\n[classifier.realtime]\ncpu = 0\n",
+        );
+        let sut = resolve(&f, &args("m"), Path::new("/s")).unwrap();
+        assert_eq!(sut.config.hold_estimates, 7);
         assert_eq!(sut.log, Path::new("/etc/fdi/d.csv"));
         assert_eq!(sut.screen, ScreenMode::Off);
         assert_eq!(sut.unknown_bound, 20.0);
-        assert_eq!(sut.realtime.cpu, Some(0));
-        let o = Overrides {
+        assert_eq!(sut.config.realtime.cpu, Some(0));
+        assert_eq!(sut.chart_span_s(), 10);
+    }
+
+    #[test]
+    fn flags_override_the_file_and_their_paths_are_the_callers() {
+        let f = file(
+            "[classifier]\nhold_estimates = 7\nlog = \"d.csv\"\nscreen = \"off\"\nunknown_mahalanobis2 = 20.0\n",
+        );
+        let a = ClassifierArgs {
             hold: Some(3),
             log: Some("here.csv".into()),
-            lossless: true,
-            screen: Some(ScreenMode::Plain),
-            unknown_probability: Some(0.99),
-            ..Overrides::default()
+            screen: Some(Screen::Plain),
+            unknown_p: Some(0.99),
+            model: Some("paper".into()),
+            common: runtime::args::Common { lossless: true, ..runtime::args::Common::default() },
         };
-        let sut = Settings::resolve("m", &table, Some(Path::new("/etc/fdi")), &o, Path::new("/s"))
-            .unwrap();
-        assert_eq!(sut.hold, 3);
+        let sut = resolve(&f, &a, Path::new("/s")).unwrap();
+        assert_eq!(sut.config.hold_estimates, 3);
         assert_eq!(sut.log, Path::new("here.csv"));
-        assert_eq!(sut.delivery, Delivery::Lossless);
+        assert_eq!(sut.delivery(), Delivery::Lossless);
         assert_eq!(sut.screen, ScreenMode::Plain);
-        assert!((sut.unknown_bound - 9.210).abs() < 1e-3);
+        assert_eq!(sut.model.name(), "paper");
+        // --unknown-p wins over the file's explicit bound
+        assert!((sut.unknown_bound - 6.635).abs() < 1e-3, "{}", sut.unknown_bound);
     }
 
     #[test]
-    fn unknown_key_is_an_error() {
-        let cfg =
-            runtime::ConfigFile::parse(Path::new("x.toml"), "[classifier]\nhold = 3\n").unwrap();
-        let e = cfg.table::<ClassifierConfig>("classifier").unwrap_err().to_string();
-        assert!(e.contains("hold"), "{e}");
-    }
-
-    #[test]
-    fn out_of_range_values_are_errors() {
-        let cfg = ClassifierConfig { hold_estimates: 0, ..ClassifierConfig::default() };
-        assert!(
-            Settings::resolve("m", &cfg, None, &Overrides::default(), Path::new("/s")).is_err()
+    fn the_period_and_storage_come_from_their_own_tables() {
+        let f = file(
+            "[link]\nperiod_ms = 10\n[classifier]\nline_window_s = 30.0\n[storage]\nmax_bytes = 100000000\nfile_bytes = 1000000\n",
         );
-        let o = Overrides { unknown_probability: Some(1.5), ..Overrides::default() };
-        let e = Settings::resolve("m", &ClassifierConfig::default(), None, &o, Path::new("/s"))
-            .unwrap_err();
-        assert!(e.to_string().starts_with("unknown_probability = 1.5"), "{e}");
+        let sut = resolve(&f, &args("m"), Path::new("/s")).unwrap();
+        assert_eq!(sut.period_ms, 10);
+        assert_eq!(sut.line().window_frames, 3000.0);
+        assert_eq!(sut.storage.max_bytes, 100_000_000);
+        let e = resolve(&file("[storage]\nmax_bytes = 1\n"), &args("m"), Path::new("/s"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("[storage]"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_key_names_the_file_and_the_table() {
+        let e = resolve(&file("[classifier]\nhold = 3\n"), &args("m"), Path::new("/s"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("config file /etc/fdi/x.toml: [classifier]"), "{e}");
+        assert!(e.contains("`hold`"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key_and_the_layer() {
+        let e = resolve(&file("[classifier]\nhold_estimates = 0\n"), &args("m"), Path::new("/s"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/etc/fdi/x.toml: [classifier] hold_estimates = 0"), "{e}");
+        let a = ClassifierArgs { unknown_p: Some(1.5), ..args("m") };
+        let e = resolve(&ConfigFile::empty(), &a, Path::new("/s")).unwrap_err().to_string();
+        assert!(e.starts_with("flag --unknown-p: [classifier] unknown_probability = 1.5"), "{e}");
+        for bad in [
+            "credible_posterior = 0.0",
+            "stale_after_ms = 0",
+            "undetected_max = 1.0",
+            "line_window_s = 0.5",
+            "unknown_mahalanobis2 = -1.0",
+        ] {
+            let e = resolve(&file(&format!("[classifier]\n{bad}\n")), &args("m"), Path::new("/s"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(bad.split(" = ").next().unwrap()), "{bad}: {e}");
+        }
+        let e = resolve(
+            &file("[classifier.realtime]\nfifo_priority = 1000\n"),
+            &args("m"),
+            Path::new("/s"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("[classifier] realtime: fifo_priority = 1000"), "{e}");
+    }
+
+    #[test]
+    fn a_model_file_that_is_missing_is_named() {
+        let e = resolve(
+            &file("[classifier]\nmodel = \"models/m.toml\"\n"),
+            &args("m"),
+            Path::new("/s"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.starts_with("model file /etc/fdi/models/m.toml: cannot read it"), "{e}");
+    }
+
+    #[test]
+    fn the_flags_are_the_last_layer_with_their_names() {
+        let mut sut = file("[classifier]\nhold_estimates = 7\n");
+        let a = ClassifierArgs { hold: Some(3), screen: Some(Screen::Off), ..args("m") };
+        apply_flags(&mut sut, &a);
+        assert_eq!(sut.origin_of(&["classifier", "hold_estimates"]), Origin::Flag("--hold"));
+        assert_eq!(sut.origin_of(&["classifier", "screen"]), Origin::Flag("--screen"));
+        assert_eq!(sut.origin_of(&["classifier", "lossless"]), Origin::Default);
+        let t: ClassifierConfig = sut.get().unwrap();
+        assert_eq!((t.hold_estimates, t.screen), (3, ScreenMode::Off));
+    }
+
+    #[test]
+    fn no_doc_of_the_table_states_a_default() {
+        let doc = runtime::config::schema::TableDoc::of::<ClassifierConfig>();
+        for (key, k) in doc.flat() {
+            assert!(!k.doc.is_empty(), "{key} has no doc");
+            assert!(!k.doc.contains("By default"), "{key}: {}", k.doc);
+            assert!(k.default.is_some() || k.example.is_some(), "{key}: no default, no example");
+        }
     }
 }

@@ -7,8 +7,8 @@
 //!
 //! - no class (`changing`) if the estimator has just detected a change, if
 //!   the features or their variances are not yet known, or if no class's posterior reaches
-//!   `[classifier] credible_posterior` (0.999) while the estimate is young
-//!   (fewer than `settle_ms`, 10 s, since the last change);
+//!   `[classifier] credible_posterior` while the estimate is young (less
+//!   than `settle_ms` since the last change);
 //! - `unknown` if even the nearest class is farther than the χ² bound, or
 //!   if the estimate has settled and still no class is credible (it lies
 //!   between classes: a fault the model does not know);
@@ -43,6 +43,7 @@ use shared::{
 };
 
 use crate::bayes::Classification;
+use crate::config::ClassifierConfig;
 use crate::hysteresis::Hysteresis;
 use crate::model::Model;
 
@@ -66,26 +67,6 @@ pub struct Diagnoser {
     last: Diagnosis,
 }
 
-/// The default bound on undetected frames per frame: 2·10⁻⁴
-/// (`[classifier] undetected_max`).
-///
-/// After a change the estimate rests on the frames since, and the gate,
-/// which tests a frame against the prediction, is weakest while P is
-/// large: an undetected error among the settle time's 500 frames (10 s)
-/// can then name a class. At 2·10⁻⁴ the chance of one among them is under
-/// 10 %. A bit-error rate of 10⁻³ gives 9·10⁻⁵ (the class is reported),
-/// 3·10⁻³ gives 6·10⁻⁴ (degraded).
-pub const DEFAULT_UNDETECTED_MAX: f64 = 2e-4;
-
-/// The default credible posterior: 0.999 (`[classifier] credible_posterior`).
-pub const DEFAULT_CREDIBLE_POSTERIOR: f64 = 0.95;
-
-/// The default settle time: 10 000 ms (`[classifier] settle_ms`).
-pub const DEFAULT_SETTLE_MS: u64 = 10_000;
-
-/// The default stale time: 2000 ms (`[classifier] stale_after_ms`).
-pub const DEFAULT_STALE_AFTER_MS: u64 = 2000;
-
 fn state_of(reported: i32) -> DiagnosisState {
     match reported {
         CLASS_NONE => DiagnosisState::Changing,
@@ -96,10 +77,13 @@ fn state_of(reported: i32) -> DiagnosisState {
 
 impl Diagnoser {
     /// `bound`: the squared Mahalanobis distance past which an estimate is
-    /// unknown; `hold`: the hysteresis in estimates. Stale after
-    /// [`DEFAULT_STALE_AFTER_MS`] at a 20 ms period, no prior class.
+    /// unknown; `hold`: the hysteresis in estimates. Credibility, staleness
+    /// and the line as `[classifier]`'s defaults ([`ClassifierConfig`]) at
+    /// the default frame period; no prior class.
     pub fn new(model: Model, bound: f64, hold: u32) -> Self {
-        let mut sut = Self {
+        let d = ClassifierConfig::default();
+        let period_ms = u64::from(shared::protocol::DEFAULT_PERIOD_MS);
+        let sut = Self {
             model,
             bound,
             hysteresis: Hysteresis::new(hold),
@@ -109,15 +93,16 @@ impl Diagnoser {
             since_update: 0,
             last_estimate_ns: 0,
             stale: false,
-            credible: DEFAULT_CREDIBLE_POSTERIOR,
-            settle_estimates: DEFAULT_SETTLE_MS / u64::from(shared::protocol::DEFAULT_PERIOD_MS),
+            credible: 0.0,
+            settle_estimates: 0,
             line: LineQuality::default(),
-            undetected_max: DEFAULT_UNDETECTED_MAX,
+            undetected_max: 0.0,
             degraded: false,
             last: Diagnosis::default(),
         };
-        sut.set_staleness(DEFAULT_STALE_AFTER_MS, u64::from(shared::protocol::DEFAULT_PERIOD_MS));
-        sut
+        sut.with_staleness(d.stale_after_ms, period_ms)
+            .with_credibility(d.credible_posterior, d.settle_ms, period_ms)
+            .with_line(d.undetected_max, LineQualitySettings::default())
     }
 
     /// A class is named only when its posterior reaches `credible`; an
@@ -451,7 +436,10 @@ mod tests {
         assert_eq!(changed, [true]);
         let (d, _) = sut.diagnose(&estimate(100, 2.3264), 1);
         assert_eq!((d.state(), d.reported_class), (DiagnosisState::Degraded, CLASS_NONE));
-        assert!(d.ber > 1.5e-3 && d.undetected_rate > DEFAULT_UNDETECTED_MAX, "{d:?}");
+        assert!(
+            d.ber > 1.5e-3 && d.undetected_rate > ClassifierConfig::default().undetected_max,
+            "{d:?}"
+        );
         // clean again: clears by itself, and the class is back at once
         assert_eq!(line(&mut sut, 0, 600), [false]);
         assert_eq!(next(&mut sut), (DiagnosisState::Ok, 1));

@@ -48,9 +48,16 @@ pub fn header(n_classes: usize) -> String {
 }
 
 /// Appends the line of `d` (with its newline) to `buf`. `motor_time_s`:
-/// NaN if unknown. Allocates nothing once `buf` has grown. The numbers go
-/// through [`crate::fmt::push_fixed`]: the same bytes as `{:.N}`, cheaper.
-pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes: usize) {
+/// NaN if unknown; `period_s`: the frame period, one estimate each (for
+/// `since_change_s`). Allocates nothing once `buf` has grown. The numbers go
+/// through `crate::fmt::push_fixed`: the same bytes as `{:.N}`, cheaper.
+pub fn format_row(
+    buf: &mut Vec<u8>,
+    d: &Diagnosis,
+    motor_time_s: f64,
+    n_classes: usize,
+    period_s: f64,
+) {
     let n = n_classes.min(d.n_classes as usize);
     push_int(buf, d.seq);
     buf.push(b',');
@@ -95,7 +102,7 @@ pub fn format_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes
     }
     buf.push(b',');
     if d.motor.since_change != u64::MAX {
-        push_fixed(buf, d.motor.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S, 2);
+        push_fixed(buf, d.motor.since_change as f64 * period_s, 2);
     }
     buf.push(b',');
     push_int(buf, d.changes);
@@ -134,12 +141,13 @@ pub struct DiagnosisLog {
 
 impl DiagnosisLog {
     /// Opens `path` (see the module docs) and starts its writer thread.
-    /// `lossless`: [`DiagnosisLog::append`] waits for room in the queue
+    /// `period_ms`: the instance's frame period. `lossless`: [`DiagnosisLog::append`] waits for room in the queue
     /// instead of dropping (fast runs). `warm_path`: where
     /// [`LogItem::Warm`] items are saved.
     pub fn open(
         path: &Path,
         n_classes: usize,
+        period_ms: u8,
         storage: StorageConfig,
         state_dir: &Path,
         lossless: bool,
@@ -148,6 +156,7 @@ impl DiagnosisLog {
         let log = RotatingLog::open("diagnosis log", path, &header(n_classes), storage, state_dir)
             .map_err(LogError::Open)?;
         let path = log.path().to_owned();
+        let period_s = f64::from(period_ms) / 1000.0;
         let thread = LogThread::spawn(
             "diagnosis-log",
             log,
@@ -155,7 +164,7 @@ impl DiagnosisLog {
             lossless,
             move |item: &LogItem, buf: &mut Vec<u8>| match item {
                 LogItem::Row(d, t) => {
-                    format_row(buf, d, *t, n_classes);
+                    format_row(buf, d, *t, n_classes, period_s);
                     1
                 }
                 LogItem::Warm(w) => {
@@ -250,7 +259,7 @@ mod tests {
 
     fn open(path: &Path) -> DiagnosisLog {
         let dir = path.parent().unwrap();
-        DiagnosisLog::open(path, 5, StorageConfig::default(), dir, true, None).unwrap()
+        DiagnosisLog::open(path, 5, 20, StorageConfig::default(), dir, true, None).unwrap()
     }
 
     #[test]
@@ -283,6 +292,21 @@ mod tests {
             (r[1][15].as_str(), r[2][15].as_str(), r[3][15].as_str()),
             ("changing", "ok", "unknown")
         );
+    }
+
+    #[test]
+    fn since_change_is_in_seconds_of_the_instances_period() {
+        let mut d = diagnosis(1, 0);
+        d.motor.since_change = 500;
+        let column = header(5).split(',').position(|c| c == "since_change_s").unwrap();
+        let since = |period_s: f64| {
+            let mut buf = Vec::new();
+            format_row(&mut buf, &d, 1.0, 5, period_s);
+            let row = String::from_utf8(buf).unwrap();
+            row.trim_end().split(',').nth(column).unwrap().to_owned()
+        };
+        assert_eq!(since(0.02), "10.00");
+        assert_eq!(since(0.01), "5.00");
     }
 
     /// The row as it was written with `write!` before [`format_row`] had
@@ -386,7 +410,7 @@ mod tests {
         ) {
             let mut d = Diagnosis {
                 seq,
-                motor: shared::MotorState { r_ohm: r, ke_v_per_rpm: ke, r20_norm_ohm: rest[0], i_mean_a: rest[1], winding_c: rest[2], change_level: [rest[7], rest[8]], since_change: if since_change % 3 == 0 { u64::MAX } else { since_change % 1_000_000_000 }, ..Default::default() },
+                motor: shared::MotorState { r_ohm: r, ke_v_per_rpm: ke, r20_norm_ohm: rest[0], i_mean_a: rest[1], winding_c: rest[2], change_level: [rest[7], rest[8]], since_change: if since_change % 3 == 0 { u64::MAX } else { since_change % 1_000_000_000 } },
                 n_classes,
                 reported_class: reported,
                 instant_class: instant,
@@ -402,7 +426,7 @@ mod tests {
             d.stamps.diagnosis_published_ns = d.stamps.sample_ns.saturating_add(latency_ns);
             for n in [5, n_classes as usize] {
                 let (mut ours, mut want) = (Vec::new(), Vec::new());
-                format_row(&mut ours, &d, t, n);
+                format_row(&mut ours, &d, t, n, shared::protocol::DEFAULT_PERIOD_S);
                 reference_row(&mut want, &d, t, n);
                 proptest::prop_assert_eq!(String::from_utf8_lossy(&ours), String::from_utf8_lossy(&want));
             }

@@ -118,14 +118,6 @@ pub enum TrainError {
     /// The trained model is not usable (e.g. a singular covariance).
     #[error(transparent)]
     Model(#[from] ModelError),
-    /// The model file could not be written.
-    #[error("{path}: cannot write the model ({source})")]
-    Write {
-        /// The output file.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
 }
 
 /// `classifier classify` failed.
@@ -167,22 +159,23 @@ pub enum LogError {
 /// The classifier process cannot start or go on.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
+    /// The process could not start: another classifier runs this instance,
+    /// the instance name, the signal handlers or the iceoryx2 node.
+    #[error(transparent)]
+    Start(#[from] runtime::process::StartError),
     /// iceoryx2 failed.
     #[error(transparent)]
     Ipc(#[from] shared::IpcError),
-    /// The iceoryx2 wait set failed.
-    #[error("iceoryx2 wait set: {0}; check /dev/shm and /tmp/iceoryx2 are writable")]
-    WaitSet(String),
+    /// The wait on the listeners failed.
+    #[error(transparent)]
+    Wait(#[from] runtime::wait::WaitError),
     /// The diagnosis log failed.
     #[error(transparent)]
     Log(#[from] LogError),
-    /// Another classifier runs this instance.
-    #[error(transparent)]
-    Lock(#[from] runtime::LockError),
     /// The terminal could not be set up for the dashboard.
     #[error("terminal: {0}; use --screen plain or --screen off")]
     Terminal(std::io::Error),
-    /// The signal handler could not be installed.
+    /// The signal handler could not be installed (`classifier watch`).
     #[error("cannot install the SIGINT/SIGTERM handler ({0})")]
     Signals(std::io::Error),
 }

@@ -10,9 +10,6 @@
 
 use shared::CLASS_NONE;
 
-/// The default hold: 50 consecutive estimates, 1 s at the paper's 20 ms.
-pub const DEFAULT_HOLD: u32 = 50;
-
 /// Debounces instant classes into the reported class.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Hysteresis {

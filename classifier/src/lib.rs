@@ -10,7 +10,9 @@
 //! The last process of the pipeline. It subscribes `fdi/<instance>/estimates`
 //! and `fdi/<instance>/link`, and publishes one [`shared::Diagnosis`] per
 //! estimate on `fdi/<instance>/diagnosis`, with the estimate's stamps plus
-//! its own. It depends on no other process crate, only on [`shared`].
+//! its own. It depends on no other process crate, only on [`shared`] (the
+//! wire contract) and [`runtime`] (the process skeleton, configuration,
+//! storage).
 //!
 //! Principal types:
 //! - [`GaussianBayes`]: the classifier over `D` features, const-generic, on
@@ -28,15 +30,21 @@
 //! - [`WarmState`]: the last reported class in the state directory, so a
 //!   restart reports it again at once.
 //! - [`Monitor`] and [`dashboard::render`]: what the screen shows.
-//! - [`Settings`] from [`ClassifierConfig`] (the `[classifier]` table) and
-//!   [`Overrides`] (the flags), then [`run`]: the process, which feeds the
-//!   state machine [`Classifier`] (estimates, link health, a tick a second;
-//!   diagnoses and the instance's [`shared::Stats`] out through [`Outputs`]).
-//! - [`train()`] and [`classify_file`]: the `train` and `classify` subcommands.
+//! - [`ClassifierConfig`]: the `[classifier]` table; [`resolve`]: the one
+//!   resolver of the [`Settings`] a run uses (the configuration's layers,
+//!   the flags, the model, `[link] period_ms`, `[storage]`), called by the
+//!   process, `fdi check` and the launcher.
+//! - [`Classifier`]: the state machine (estimates, link health, a tick a
+//!   second in; diagnoses and the instance's [`shared::Stats`] out through
+//!   [`Outputs`]); [`run`]: the process that feeds it.
+//! - [`cli`]: the command line and the body of each command (the live
+//!   classifier, `train`, `classify`, `watch`).
+//! - [`Trainer`] and [`classify_file`]: what `train` and `classify` do.
 #![warn(missing_docs)]
 
 mod bayes;
 mod chi2;
+pub mod cli;
 mod config;
 mod csvio;
 mod diagnoser;
@@ -51,6 +59,7 @@ mod offline;
 mod screen;
 /// The terminal taken over by a full-screen view (the dashboard, `fdi top`).
 pub use screen::tui::RawTerminal;
+mod run;
 mod service;
 mod train;
 mod warm;
@@ -58,16 +67,17 @@ pub mod watch;
 
 pub use bayes::{ClassSpec, Classification, GaussianBayes};
 pub use chi2::{chi2_cdf, chi2_quantile};
-pub use config::{ClassifierConfig, Overrides, ScreenMode, Settings, SettingsError};
+pub use config::{ClassifierConfig, ScreenMode, Settings, SettingsError, apply_flags, resolve};
 pub use csvio::CsvReader;
-pub use diagnoser::{DEFAULT_STALE_AFTER_MS, Diagnoser};
+pub use diagnoser::Diagnoser;
 pub use diagnosis_log::{DiagnosisLog, LogItem};
 pub use error::{ClassDefect, CsvError, LogError, ModelError, OfflineError, RunError, TrainError};
 pub use fmt::class_label;
-pub use hysteresis::{DEFAULT_HOLD, Hysteresis};
+pub use hysteresis::Hysteresis;
 pub use model::{ClassEntry, ClassView, Feature, Model};
 pub use offline::{classify_file, classify_stream};
+pub use run::run;
 pub use screen::{Counters, History, Monitor, Percentiles, View, dashboard};
-pub use service::{Classifier, Outputs, RunSummary, run};
-pub use train::{Priors, Trainer, train, train_from_reader};
+pub use service::{Classifier, Outputs, RunSummary};
+pub use train::{Priors, Trainer};
 pub use warm::{WarmState, model_identity};

@@ -1,7 +1,7 @@
-//! The classifier process: a state machine, [`Classifier`], that turns
-//! estimates, link health reports and a once-a-second tick into
-//! diagnoses, the instance's [`Stats`], the diagnosis log and
-//! `latency.hlog`; and [`run`], which feeds it from an iceoryx2 wait set.
+//! The classifier's state machine, [`Classifier`]: it turns estimates,
+//! link health reports and a once-a-second tick into diagnoses, the
+//! instance's [`Stats`], the diagnosis log and `latency.hlog`.
+//! The process (`run.rs`) feeds it from its ports.
 //!
 //! The machine does no I/O of its own beyond its logs: what it publishes
 //! goes through [`Outputs`] (iceoryx2 outlets in the process, a recorder in
@@ -14,28 +14,21 @@
 //! [`Monitor`] is updated only while a screen is on. Nothing is allocated
 //! per estimate (`tests/alloc.rs`).
 
-use core::time::Duration;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 
-use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
-use runtime::InstanceLock;
 use runtime::latency::Latency;
 use shared::{
-    CLASS_NONE, Delivery, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Inlet, IpcError,
-    LatencySummary, LinkHealth, MAX_CLASSES, Outlet, Stats, topic,
+    CLASS_NONE, Delivery, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, IpcError,
+    LatencySummary, LinkHealth, MAX_CLASSES, Stats,
 };
 use tracing::{debug, error, info, trace, warn};
 
-use crate::config::{ScreenMode, Settings};
+use crate::config::Settings;
 use crate::diagnoser::Diagnoser;
 use crate::diagnosis_log::DiagnosisLog;
 use crate::error::RunError;
 use crate::latency_log::LatencyLog;
-use crate::logging::LogRing;
-use crate::screen::thread::{Output, ScreenThread};
-use crate::screen::tui::Tui;
 use crate::screen::{Counters, Monitor, class_text};
 use crate::warm::{WarmState, model_identity};
 
@@ -51,9 +44,6 @@ pub struct RunSummary {
 /// Seconds between periodic statistics (debug) and gap warnings.
 const STATS_EVERY_S: u64 = 10;
 const SECOND_NS: u64 = 1_000_000_000;
-/// Estimates diagnosed per wake before the loop looks at the shutdown flag:
-/// the subscriber's buffer.
-const BATCH: usize = shared::ipc::SUBSCRIBER_BUFFER;
 /// Stages the classifier records: all of [`runtime::latency::STAGES`] but the
 /// last (the hop to a launcher, which only the launcher sees).
 const STAGES: usize = runtime::latency::STAGES.len() - 1;
@@ -64,23 +54,6 @@ pub trait Outputs {
     fn diagnosis(&mut self, d: &Diagnosis) -> Result<usize, IpcError>;
     /// Publishes the once-a-second summary; returns how many subscribers received it.
     fn stats(&mut self, s: &Stats) -> Result<usize, IpcError>;
-}
-
-/// The process's outputs: `fdi/<instance>/diagnosis` and `fdi/<instance>/stats`.
-#[derive(Debug)]
-struct Outlets {
-    diagnosis: Outlet<Diagnosis>,
-    stats: Outlet<Stats>,
-}
-
-impl Outputs for Outlets {
-    fn diagnosis(&mut self, d: &Diagnosis) -> Result<usize, IpcError> {
-        self.diagnosis.send(*d)
-    }
-
-    fn stats(&mut self, s: &Stats) -> Result<usize, IpcError> {
-        self.stats.send(*s)
-    }
 }
 
 /// The classifier as a state machine: one step per estimate
@@ -153,13 +126,15 @@ impl<O: Outputs> Classifier<O> {
         let log = DiagnosisLog::open(
             &settings.log,
             model.n_classes(),
+            settings.period_ms,
             settings.storage,
             &settings.state_dir,
-            settings.delivery == Delivery::Lossless,
+            settings.delivery() == Delivery::Lossless,
             Some(warm_path),
         )?;
         info!("diagnosis log {}", log.path().display());
-        let latency = Latency::new(settings.period_ms.saturating_mul(1_000_000));
+        let period_ms = u64::from(settings.period_ms);
+        let latency = Latency::new(period_ms * 1_000_000);
         let hlog_path = settings.state_dir.join("latency.hlog");
         let hlog = match LatencyLog::open(
             &hlog_path,
@@ -174,16 +149,13 @@ impl<O: Outputs> Classifier<O> {
                 None
             }
         };
+        let c = &settings.config;
         Ok(Self {
             out,
-            diagnoser: Diagnoser::new(model.clone(), settings.unknown_bound, settings.hold)
-                .with_staleness(settings.stale_after_ms, settings.period_ms)
-                .with_credibility(
-                    settings.credible_posterior,
-                    settings.settle_ms,
-                    settings.period_ms,
-                )
-                .with_line(settings.undetected_max, settings.line)
+            diagnoser: Diagnoser::new(model.clone(), settings.unknown_bound, c.hold_estimates)
+                .with_staleness(c.stale_after_ms, period_ms)
+                .with_credibility(c.credible_posterior, c.settle_ms, period_ms)
+                .with_line(c.undetected_max, settings.line())
                 .with_prior(prior),
             class_names: (0..model.n_classes()).map(|i| model.class_name(i).to_owned()).collect(),
             counters: Counters::default(),
@@ -194,7 +166,7 @@ impl<O: Outputs> Classifier<O> {
             instance: instance.to_owned(),
             model_id,
             started_ns: now_ns,
-            period_ms: u8::try_from(settings.period_ms).unwrap_or(u8::MAX),
+            period_ms: settings.period_ms,
             pid: std::process::id(),
             last_seq: None,
             last_reported: CLASS_NONE,
@@ -203,7 +175,7 @@ impl<O: Outputs> Classifier<O> {
             suppressed_errors: 0,
             seconds: 0,
             gaps_reported: 0,
-            stale_after_ms: settings.stale_after_ms,
+            stale_after_ms: c.stale_after_ms,
             since_tick: 0,
             last: None,
             last_diagnosis_ns: 0,
@@ -268,7 +240,7 @@ impl<O: Outputs> Classifier<O> {
     /// Once a second, at `now_ns`: a `stale` heartbeat if no estimate came
     /// since the last tick and the stale time has passed; the interval's
     /// latency histograms to `latency.hlog`; the [`Stats`]; every
-    /// [`STATS_EVERY_S`], gap warnings and statistics.
+    /// `STATS_EVERY_S`, gap warnings and statistics.
     pub fn on_tick(&mut self, now_ns: u64) {
         if std::mem::take(&mut self.since_tick) == 0
             && let Some(d) = self.diagnoser.heartbeat(now_ns, self.started_ns)
@@ -534,205 +506,4 @@ fn posterior(d: &Diagnosis) -> f64 {
         Ok(c) if c < n => d.posteriors[c],
         _ => d.posteriors[..n].iter().copied().fold(f64::NAN, f64::max),
     }
-}
-
-/// Runs the classifier process until SIGINT / SIGTERM (or `q` on the
-/// dashboard). `ring`: where the logs go while the dashboard is up (from
-/// [`crate::logging::init`]); its lines are written to stderr at the end.
-pub fn run(settings: Settings, ring: Option<LogRing>) -> Result<RunSummary, RunError> {
-    let result = run_inner(&settings, ring.clone());
-    if let Some(r) = &ring {
-        r.dump_to_stderr();
-    }
-    result
-}
-
-fn ws_err(what: &str, e: impl core::fmt::Debug) -> RunError {
-    RunError::WaitSet(format!("{what} failed ({e:?})"))
-}
-
-/// Diagnoses the estimates waiting in the subscriber, at most [`BATCH`] (so
-/// that a lossless burst still lets the loop see a shutdown request);
-/// returns whether more may be waiting.
-fn take_estimates<O: Outputs>(
-    core: &mut Classifier<O>,
-    inlet: &Inlet<Estimate>,
-) -> Result<bool, RunError> {
-    for _ in 0..BATCH {
-        let Some(sample) = inlet.receive()? else {
-            return Ok(false);
-        };
-        core.on_estimate(&sample, shared::monotonic_ns());
-    }
-    Ok(true)
-}
-
-/// Takes every waiting link health report; the last one counts.
-fn take_link<O: Outputs>(
-    core: &mut Classifier<O>,
-    inlet: &Inlet<LinkHealth>,
-) -> Result<(), RunError> {
-    let mut last = None;
-    while let Some(sample) = inlet.receive()? {
-        last = Some(*sample);
-    }
-    if let Some(l) = last {
-        core.on_link(&l, shared::monotonic_ns());
-    }
-    Ok(())
-}
-
-fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, RunError> {
-    let instance = settings.instance.as_str();
-    // One classifier per instance, before anything is published.
-    let _lock = InstanceLock::acquire(instance, "classifier")?;
-    shared::shutdown::install().map_err(RunError::Signals)?;
-    let model = &settings.model;
-    let node = shared::ipc::node("classifier")?;
-    let estimates = Inlet::<Estimate>::open(&node, instance, topic::ESTIMATES)?;
-    let link = Inlet::<LinkHealth>::open(&node, instance, topic::LINK)?;
-    let outlets = Outlets {
-        diagnosis: Outlet::open(&node, instance, topic::DIAGNOSIS, settings.delivery)?,
-        stats: Outlet::open(&node, instance, topic::STATS, Delivery::RealTime)?,
-    };
-    let output = match settings.screen {
-        ScreenMode::Tui => Some(Output::Tui(Box::new(Tui::enter().map_err(RunError::Terminal)?))),
-        ScreenMode::Plain => Some(Output::Plain),
-        _ => None,
-    };
-    let monitor = output.is_some().then(|| {
-        Arc::new(Mutex::new(Monitor::new(
-            instance,
-            model,
-            settings.unknown_bound,
-            settings.hold,
-            settings.chart_span_s,
-        )))
-    });
-    let mut core = Classifier::new(settings, outlets, monitor.clone(), shared::monotonic_ns())?;
-
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| ws_err("create", e))?;
-    let est_guard = waitset
-        .attach_notification(estimates.listener())
-        .map_err(|e| ws_err("attach estimates", e))?;
-    let link_guard =
-        waitset.attach_notification(link.listener()).map_err(|e| ws_err("attach link", e))?;
-    let tick_guard = waitset
-        .attach_interval(Duration::from_secs(1))
-        .map_err(|e| ws_err("attach interval", e))?;
-    // Inlet::open creates the subscriber before its listener: samples that
-    // arrived in between came without a wake-up. Take them now (and once a
-    // second, as a safety net against any lost notification).
-    let mut more = take_estimates(&mut core, &estimates)?;
-    let screen = match (output, &monitor) {
-        (Some(o), Some(m)) => {
-            Some(ScreenThread::spawn(o, m.clone(), ring).map_err(RunError::Terminal)?)
-        }
-        _ => None,
-    };
-    // Last, from this thread: the screen and log threads are already
-    // running and keep normal priority on any core.
-    for w in settings.realtime.apply() {
-        warn!("{w}");
-    }
-    let mut watchdog = runtime::supervisor::Watchdog::from_env();
-    runtime::supervisor::ready(&format!("fdi/{instance}/estimates → fdi/{instance}/diagnosis"));
-    info!(
-        "classifier {instance}: model {} ({} classes on {}), unknown past r² {:.3}, hold {} estimates; fdi/{instance}/estimates → fdi/{instance}/diagnosis ({:?}), fdi/{instance}/stats",
-        model.name(),
-        model.n_classes(),
-        model.features().iter().map(|f| f.column()).collect::<Vec<_>>().join(", "),
-        settings.unknown_bound,
-        settings.hold,
-        settings.delivery,
-    );
-
-    let mut fatal: Option<RunError> = None;
-    while !shared::shutdown::requested() {
-        watchdog.tick(shared::monotonic_ns());
-        if more {
-            // a burst left estimates waiting: take them before blocking again
-            match take_estimates(&mut core, &estimates) {
-                Ok(m) => more = m,
-                Err(e) => fatal = Some(e),
-            }
-        }
-        // with estimates still waiting, only look at the other events
-        let timeout = if more { Duration::ZERO } else { Duration::MAX };
-        let outcome = if fatal.is_some() {
-            Ok(WaitSetRunResult::AllEventsHandled)
-        } else {
-            waitset.wait_and_process_once_with_timeout(
-                |id| {
-                    // The wait set only says which listener is ready: its
-                    // notification (one datagram) is consumed here, once.
-                    let step = if id.has_event_from(&est_guard) {
-                        estimates
-                            .drain_events()
-                            .map_err(RunError::from)
-                            .and_then(|()| take_estimates(&mut core, &estimates))
-                    } else if id.has_event_from(&link_guard) {
-                        link.drain_events()
-                            .map_err(RunError::from)
-                            .and_then(|()| take_link(&mut core, &link))
-                            .map(|()| false)
-                    } else if id.has_event_from(&tick_guard) {
-                        let r = take_link(&mut core, &link)
-                            .and_then(|()| take_estimates(&mut core, &estimates));
-                        core.on_tick(shared::monotonic_ns());
-                        r
-                    } else {
-                        Ok(false)
-                    };
-                    match step {
-                        Ok(m) => {
-                            more |= m;
-                            CallbackProgression::Continue
-                        }
-                        Err(e) => {
-                            fatal = Some(e);
-                            CallbackProgression::Stop
-                        }
-                    }
-                },
-                timeout,
-            )
-        };
-        let failed = match (fatal.take(), outcome) {
-            (Some(e), _) => Some(e),
-            (None, Err(e)) => Some(ws_err("wait", e)),
-            (None, Ok(_)) => None,
-        };
-        if let Some(e) = failed {
-            runtime::supervisor::stopping();
-            if let Some(s) = screen {
-                s.stop(Duration::from_secs(2));
-            }
-            let _ = core.shutdown();
-            return Err(e);
-        }
-    }
-    runtime::supervisor::stopping();
-    if let Some(s) = screen {
-        s.stop(Duration::from_secs(2));
-    }
-    let summary = core.shutdown();
-    let c = summary.counters;
-    info!(
-        "classifier {instance} stopped ({}): {} estimates, {} missing by gaps, {} log rows, {} publish errors, {} log errors",
-        match shared::shutdown::signal() {
-            libc::SIGINT => "SIGINT",
-            libc::SIGTERM => "SIGTERM",
-            _ => "request",
-        },
-        c.estimates,
-        c.seq_gaps,
-        c.log_rows,
-        c.publish_errors,
-        c.log_errors
-    );
-    Ok(summary)
 }

@@ -2,7 +2,6 @@
 //! (the paper built Table 4 from over 20 000 estimates per class).
 
 use std::io::BufRead;
-use std::path::Path;
 
 use shared::MAX_CLASSES;
 
@@ -186,42 +185,25 @@ impl Trainer {
     }
 }
 
-/// Trains a model from a labeled estimates CSV: a `class` column (0–7)
-/// and the feature columns (e.g. `r_ohm`, `ke_v_per_rpm`). The covariance
-/// is the unbiased sample covariance (n − 1).
-pub fn train_from_reader<R: BufRead>(
-    input: R,
-    file: &str,
-    features: &[Feature],
-    priors: Priors,
-) -> Result<Model, TrainError> {
-    let mut t = Trainer::new(features);
-    t.add(input, file, None, 0)?;
-    t.model(priors)
-}
-
-/// [`train_from_reader`] on file `input`, the model written to `output`.
-pub fn train(
-    input: &Path,
-    output: &Path,
-    features: &[Feature],
-    priors: Priors,
-) -> Result<Model, TrainError> {
-    let name = input.display().to_string();
-    let f =
-        std::fs::File::open(input).map_err(|source| CsvError::Io { file: name.clone(), source })?;
-    let model = train_from_reader(std::io::BufReader::new(f), &name, features, priors)?;
-    std::fs::write(output, model.to_toml())
-        .map_err(|source| TrainError::Write { path: output.to_owned(), source })?;
-    Ok(model)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
     use std::fmt::Write;
+
+    /// A model from one labeled estimates CSV: a `class` column (0–7) and
+    /// the feature columns.
+    fn train_from_reader<R: BufRead>(
+        input: R,
+        file: &str,
+        features: &[Feature],
+        priors: Priors,
+    ) -> Result<Model, TrainError> {
+        let mut t = Trainer::new(features);
+        t.add(input, file, None, 0)?;
+        t.model(priors)
+    }
 
     #[test]
     fn recovers_known_gaussians() {

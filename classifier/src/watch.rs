@@ -10,6 +10,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use runtime::wait::Wait;
 use shared::{Diagnosis, Inlet, LinkHealth, topic};
 
 use crate::config::Settings;
@@ -30,18 +31,23 @@ pub fn run(settings: &Settings) -> Result<(), RunError> {
         instance,
         &settings.model,
         settings.unknown_bound,
-        settings.hold,
-        settings.chart_span_s,
+        settings.config.hold_estimates,
+        settings.period_ms,
+        settings.chart_span_s(),
     )));
     let tui = Tui::enter().map_err(RunError::Terminal)?;
     let screen = ScreenThread::spawn(Output::Tui(Box::new(tui)), monitor.clone(), None)
         .map_err(RunError::Terminal)?;
     let mut reported_for = 0u64;
     let mut last_reported = shared::CLASS_NONE;
+    // Woken by the classifier's notification; once a second regardless (a
+    // stopped instance, a q typed).
+    let mut wait =
+        Wait::on([diagnosis.listener()]).with_tick(Duration::from_secs(1), shared::monotonic_ns());
     while !shared::shutdown::requested() {
-        // Woken by the classifier's notification; once a second regardless
-        // (a stopped instance, a q typed).
-        diagnosis.wait(Duration::from_secs(1))?;
+        if wait.wait()?.any_ready() {
+            diagnosis.drain_events()?;
+        }
         let mut m = monitor.lock().unwrap_or_else(|e| e.into_inner());
         while let Some(d) = diagnosis.receive()? {
             if d.reported_class == last_reported {

@@ -7,10 +7,9 @@
 
 use std::sync::{Arc, Mutex};
 
-use classifier::{
-    Classifier, ClassifierConfig, Model, Monitor, Outputs, Overrides, ScreenMode, Settings,
-};
+use classifier::{Classifier, Model, Monitor, Outputs};
 use fdi_testkit::alloc_count::{Counting, allocations_in};
+use runtime::args::{ClassifierArgs, Common, Screen};
 use shared::{Diagnosis, Estimate, IpcError, Stamps, Stats};
 
 #[global_allocator]
@@ -38,16 +37,15 @@ impl Outputs for Last {
 #[test]
 fn steady_state_path_allocates_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let o = Overrides {
+    let args = ClassifierArgs {
+        common: Common::for_instance("alloc-test"),
         model: Some("paper".into()),
-        screen: Some(ScreenMode::Off),
-        ..Overrides::default()
+        screen: Some(Screen::Off),
+        ..ClassifierArgs::default()
     };
-    let settings =
-        Settings::resolve("alloc-test", &ClassifierConfig::default(), None, &o, dir.path())
-            .unwrap();
+    let settings = classifier::resolve(&runtime::ConfigFile::empty(), &args, dir.path()).unwrap();
     let model = Model::paper();
-    let monitor = Arc::new(Mutex::new(Monitor::new("alloc-test", &model, 10.828, 50, 600)));
+    let monitor = Arc::new(Mutex::new(Monitor::new("alloc-test", &model, 10.828, 50, 20, 600)));
     let t0 = shared::monotonic_ns();
     let mut sut = Classifier::new(&settings, Last::default(), Some(monitor), t0).unwrap();
     let step = |sut: &mut Classifier<Last>, k: u64| {

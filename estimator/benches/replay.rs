@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
 
-use estimator::{ModelSettings, MotorEstimator, Observation, RlsSettings};
+use estimator::{MotorEstimator, Observation, Settings};
 
 const FRAMES: u64 = 2_000_000;
 
@@ -20,7 +20,7 @@ fn observation(seq: u64) -> Observation {
 }
 
 fn fresh() -> MotorEstimator {
-    MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap()
+    MotorEstimator::new(Settings::default()).unwrap()
 }
 
 fn report(what: &str, n: u64, secs: f64) {

@@ -25,79 +25,106 @@
 //! The baseline m follows what the long-memory estimate lags behind (the
 //! supply's slow wander shifts the innovations by up to a standard
 //! deviation over minutes) with a time constant of a few seconds, so only a
-//! change faster than that accumulates. k = 0.5 is tuned to a shift of one
-//! standard deviation, the size of the smallest class step on the paper's
-//! motor (+0.165 Ω × 0.6 A ≈ 0.1 V against σ ≈ 0.1 V). h sets the false
-//! alarm rate: Siegmund's approximation of the in-control run length,
-//! ARL₀ ≈ (e^{2k(h+1.166)} − 2k(h+1.166) − 1)/(2k²), gives 2·10⁸ frames
-//! (45 days at 20 ms) per side at h = 18 for Gaussian innovations; the
-//! innovations here have heavier tails, so the default is checked against
-//! 24 h of simulated running (README, "Fast isolation"). A one-σ shift is
-//! still found in about (h + 1.166)/(δ − k) ≈ 40 frames (0.8 s).
+//! change faster than that accumulates. k is about half the score of the
+//! smallest class step on the paper's motor (+0.165 Ω times the current's
+//! swing of about 0.5 A, over the innovations' spread of 0.057 V: about
+//! 1.4 σ). h sets the false-alarm rate: Siegmund's approximation of the
+//! in-control run length, ARL₀ ≈ (e^{2k(h+1.166)} − 2k(h+1.166) − 1)/(2k²),
+//! is far beyond a day at the defaults for Gaussian scores, but these
+//! innovations have heavier tails (kurtosis 5), so h was set from 24 h runs
+//! of board-sim (`examples/change_detector.rs`; README, "Fast isolation").
+//! A step of δ standard deviations is found in about (h + 1.166)/(δ − k)
+//! frames.
 //!
 //! The spread s is learned with each sample clipped at ±4 s, so a change in
 //! progress (or one bad frame) barely moves it.
 
-/// How a [`ChangeDetector`] decides (`[estimator] change_*`).
-#[derive(Debug, Clone, Copy, PartialEq)]
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// How a [`ChangeDetector`] decides: the `change_*` keys of `[estimator]`
+/// (flattened into [`crate::ModelSettings`]). The load channel's detector
+/// takes these too, with its own threshold (`load_change_threshold`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
 pub struct DetectorSettings {
-    /// The CUSUM's drift k, in standard deviations. By default, 0.75.
-    pub drift: f64,
-    /// The CUSUM's threshold h, in standard deviations. By default, 12.
-    /// 0 turns the detector off.
+    /// σ, CUSUM threshold h on the electrical innovations; 0 turns change
+    /// detection off.
+    #[serde(rename = "change_threshold")]
     pub threshold: f64,
-    /// Time constant of the innovations' baseline m (frames). By default,
-    /// 250 (5 s at 20 ms).
+    /// σ, CUSUM drift k (both channels).
+    #[serde(rename = "change_drift")]
+    pub drift: f64,
+    /// frames, time constant of the innovations' baseline m (both channels).
+    #[serde(rename = "change_baseline_frames")]
     pub baseline_frames: f64,
-    /// Time constant of the innovations' spread s (frames). By default,
-    /// 2500 (50 s).
-    pub spread_frames: f64,
-    /// Frames learned before the first test (at start). By default, 250.
-    pub warmup_frames: u32,
-    /// Frames after an alarm before the next test, while the estimate
-    /// re-converges. By default, 50 (1 s).
+    /// frames after a change without a test, while the estimate
+    /// re-converges (both channels).
+    #[serde(rename = "change_holdoff_frames")]
     pub holdoff_frames: u32,
+    /// Time constant of the innovations' spread s (frames); not a key.
+    #[serde(skip)]
+    pub spread_frames: f64,
+    /// Frames learned before the first test, at start; not a key.
+    #[serde(skip)]
+    pub warmup_frames: u32,
 }
 
 impl Default for DetectorSettings {
     fn default() -> Self {
         Self {
-            drift: 0.75,
+            // At 12, two of five 24 h fault-free runs raised one change; at
+            // 15 none did, and every class step is still found within 1 s
+            // (README, "Fast isolation").
             threshold: 15.0,
+            // about half the smallest class step's 1.4 σ (module docs); at
+            // 0.5 the same 24 h runs raised 1–2 changes a day
+            drift: 0.75,
+            // 5 s at 20 ms: faster than the supply's wander
             baseline_frames: 250.0,
+            // 1 s at 20 ms, while the estimate re-converges
+            holdoff_frames: 50,
+            // 50 s
             spread_frames: 2500.0,
             warmup_frames: 250,
-            holdoff_frames: 50,
         }
     }
 }
 
 impl DetectorSettings {
-    /// Why these settings cannot make a detector, naming the key under `table`.
-    pub fn check(&self, prefix: &str) -> Result<(), String> {
-        let bad =
-            |key: &str, v: f64, what: &str| Err(format!("[estimator] {prefix}{key} = {v}: {what}"));
+    /// Why these settings cannot make a detector, naming the key.
+    pub fn check(&self) -> Result<(), String> {
+        let bad = |key: &str, v: f64, what: &str| Err(format!("{key} = {v}: {what}"));
         if !(self.drift >= 0.0 && self.drift.is_finite()) {
             return bad(
-                "drift",
+                "change_drift",
                 self.drift,
-                "give the CUSUM drift k ≥ 0 in standard deviations, e.g. 0.5",
+                "give the CUSUM drift k ≥ 0 in standard deviations, e.g. 0.75",
             );
         }
-        if !(self.threshold >= 0.0 && self.threshold.is_finite()) {
-            return bad(
-                "threshold",
-                self.threshold,
-                "give the CUSUM threshold h in standard deviations, e.g. 18 (0 turns detection off)",
-            );
-        }
+        check_threshold("change_threshold", self.threshold)?;
         if !(self.baseline_frames >= 1.0 && self.baseline_frames.is_finite()) {
-            return bad("baseline_frames", self.baseline_frames, "give at least 1 frame, e.g. 250");
+            return bad(
+                "change_baseline_frames",
+                self.baseline_frames,
+                "give at least 1 frame, e.g. 250",
+            );
         }
         if !(self.spread_frames >= 1.0 && self.spread_frames.is_finite()) {
             return bad("spread_frames", self.spread_frames, "give at least 1 frame, e.g. 2500");
         }
         Ok(())
+    }
+}
+
+/// Why `h` cannot be the CUSUM threshold of key `key`.
+pub(crate) fn check_threshold(key: &str, h: f64) -> Result<(), String> {
+    if h >= 0.0 && h.is_finite() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{key} = {h}: give the CUSUM threshold h in standard deviations, e.g. 15 (0 turns detection off)"
+        ))
     }
 }
 
@@ -372,6 +399,6 @@ mod tests {
     #[test]
     fn settings_errors_name_the_key() {
         let bad = DetectorSettings { threshold: -1.0, ..Default::default() };
-        assert!(bad.check("change_").unwrap_err().contains("change_threshold"));
+        assert!(bad.check().unwrap_err().starts_with("change_threshold = -1"));
     }
 }

@@ -213,108 +213,31 @@ impl<const N: usize> Checkpoint<N> {
 
     /// Parses and checks a checkpoint's text; `path` only names it in errors.
     pub fn decode(path: &Path, text: &str) -> Result<(Self, Identity), CheckpointError> {
-        let invalid = |reason: String| CheckpointError::Invalid { path: path.to_owned(), reason };
-        let body_end = text
-            .trim_end_matches('\n')
-            .rfind('\n')
-            .map(|i| i + 1)
-            .ok_or_else(|| invalid("too short to be a checkpoint".into()))?;
-        let (body, sum_line) = text.split_at(body_end);
-        let sum = sum_line
-            .trim_end()
-            .strip_prefix("fnv1a64 ")
-            .and_then(|h| u64::from_str_radix(h, 16).ok())
-            .ok_or_else(|| invalid("last line is not `fnv1a64 <hex>` (truncated?)".into()))?;
-        if fnv1a64(body.as_bytes()) != sum {
-            return Err(invalid("checksum does not match (damaged or edited)".into()));
-        }
-
-        let mut lines = body.lines();
-        match lines.next() {
-            Some(MAGIC) => {}
-            Some(l) if l.starts_with(MAGIC_PREFIX) => {
-                return Err(invalid(format!(
-                    "it is `{l}`, written by another version; this one reads `{MAGIC}`"
-                )));
-            }
-            _ => return Err(invalid(format!("first line is not `{MAGIC}`"))),
-        }
-        let mut field = |key: &str| -> Result<Vec<&str>, CheckpointError> {
-            let line = lines.next().ok_or_else(|| invalid(format!("no `{key}` line")))?;
-            let mut words = line.split(' ');
-            if words.next() != Some(key) {
-                return Err(invalid(format!("expected a `{key}` line, found `{line}`")));
-            }
-            Ok(words.collect())
-        };
-        let one = |key: &str, words: Vec<&str>| -> Result<String, CheckpointError> {
-            match words.as_slice() {
-                [w] => Ok((*w).to_owned()),
-                _ => Err(invalid(format!("`{key}` needs one value"))),
-            }
-        };
-        let instance = one("instance", field("instance")?)?;
-        let model = one("model", field("model")?)?;
-        let v_supply_text = one("v_supply", field("v_supply")?)?;
-        let scaling_words = field("scaling")?;
-        let params = one("params", field("params")?)?;
-        if params != N.to_string() {
-            return Err(invalid(format!("made for {params} parameters, this estimator has {N}")));
-        }
-        let number = |key: &str, w: &str| -> Result<f64, CheckpointError> {
-            w.parse::<f64>().map_err(|_| invalid(format!("`{key}`: {w:?} is not a number")))
-        };
-        let v_supply = number("v_supply", &v_supply_text)?;
-        if scaling_words.len() != 5 {
-            return Err(invalid(format!("`scaling` needs 5 values, has {}", scaling_words.len())));
-        }
-        let mut scaling = [0.0; 5];
-        for (s, w) in scaling.iter_mut().zip(&scaling_words) {
-            *s = number("scaling", w)?;
-        }
-        let identity = Identity { instance, model, v_supply, scaling };
-        let lambda =
-            number("forgetting_factor", &one("forgetting_factor", field("forgetting_factor")?)?)?;
-        let updates = one("lifetime_updates", field("lifetime_updates")?)?;
+        let mut r = Reader { lines: checked_body(path, text)?.lines(), path };
+        r.magic()?;
+        let identity = r.identity(N)?;
+        let lambda = r.one("forgetting_factor")?;
+        let lambda = r.number("forgetting_factor", lambda)?;
+        let updates = r.one("lifetime_updates")?;
         let lifetime_updates = updates
             .parse::<u64>()
-            .map_err(|_| invalid(format!("`lifetime_updates`: {updates:?} is not a count")))?;
-        let last_seq = match one("last_seq", field("last_seq")?)?.as_str() {
+            .map_err(|_| r.invalid(format!("`lifetime_updates`: {updates:?} is not a count")))?;
+        let last_seq = match r.one("last_seq")? {
             "none" => None,
-            s => Some(s.parse::<u64>().map_err(|_| invalid(format!("`last_seq`: {s:?}")))?),
+            s => Some(s.parse::<u64>().map_err(|_| r.invalid(format!("`last_seq`: {s:?}")))?),
         };
-        let mut values = |key: &str, count: usize| -> Result<Vec<f64>, CheckpointError> {
-            let words = field(key)?;
-            if words.len() != count {
-                return Err(invalid(format!("`{key}` needs {count} values, has {}", words.len())));
-            }
-            words.iter().map(|w| number(key, w)).collect()
-        };
-        let theta = SVector::<f64, N>::from_iterator(values("theta", N)?);
-        let p = SMatrix::<f64, N, N>::from_row_iterator(values("p", N * N)?);
-        let window = SMatrix::<f64, N, N>::from_row_iterator(values("window", N * N)?);
-        let winding_c = match lines.next() {
-            None => None,
-            Some(l) => match l.strip_prefix("winding_c ") {
-                Some("none") => None,
-                Some(w) => {
-                    let t = number("winding_c", w)?;
-                    if !(t > -100.0 && t < 500.0) {
-                        return Err(invalid(format!("`winding_c` {t} °C is not a temperature")));
-                    }
-                    Some(t)
-                }
-                None => return Err(invalid(format!("expected a `winding_c` line, found `{l}`"))),
-            },
-        };
-        if lines.next().is_some() {
-            return Err(invalid("unexpected lines after `winding_c`".into()));
+        let theta = SVector::<f64, N>::from_iterator(r.values("theta", N)?);
+        let p = SMatrix::<f64, N, N>::from_row_iterator(r.values("p", N * N)?);
+        let window = SMatrix::<f64, N, N>::from_row_iterator(r.values("window", N * N)?);
+        let winding_c = r.winding_c()?;
+        if r.lines.next().is_some() {
+            return Err(r.invalid("unexpected lines after `winding_c`".into()));
         }
         let state = RlsState { theta, p, window, lifetime_updates };
         // The same checks a resume makes, so that a loaded checkpoint resumes.
-        state.check().map_err(|e| invalid(e.to_string()))?;
+        state.check().map_err(|e| r.invalid(e.to_string()))?;
         if !(lambda > 0.0 && lambda <= 1.0) {
-            return Err(invalid(format!("forgetting factor {lambda} is outside (0, 1]")));
+            return Err(r.invalid(format!("forgetting factor {lambda} is outside (0, 1]")));
         }
         Ok((Self { forgetting_factor: lambda, last_seq, state, winding_c }, identity))
     }
@@ -337,6 +260,123 @@ impl<const N: usize> Checkpoint<N> {
         let mut text = String::new();
         self.encode_into(&mut text, id);
         write_atomic(path, text.as_bytes())
+    }
+}
+
+/// The text before the checksum line, if the checksum matches it.
+fn checked_body<'a>(path: &Path, text: &'a str) -> Result<&'a str, CheckpointError> {
+    let invalid =
+        |reason: &str| CheckpointError::Invalid { path: path.to_owned(), reason: reason.into() };
+    let body_end = text
+        .trim_end_matches('\n')
+        .rfind('\n')
+        .map(|i| i + 1)
+        .ok_or_else(|| invalid("too short to be a checkpoint"))?;
+    let (body, sum_line) = text.split_at(body_end);
+    let sum = sum_line
+        .trim_end()
+        .strip_prefix("fnv1a64 ")
+        .and_then(|h| u64::from_str_radix(h, 16).ok())
+        .ok_or_else(|| invalid("last line is not `fnv1a64 <hex>` (truncated?)"))?;
+    if fnv1a64(body.as_bytes()) != sum {
+        return Err(invalid("checksum does not match (damaged or edited)"));
+    }
+    Ok(body)
+}
+
+/// A checkpoint's lines, read in their order; every error names the file.
+struct Reader<'a> {
+    lines: std::str::Lines<'a>,
+    path: &'a Path,
+}
+
+impl<'a> Reader<'a> {
+    fn invalid(&self, reason: String) -> CheckpointError {
+        CheckpointError::Invalid { path: self.path.to_owned(), reason }
+    }
+
+    /// The first line: this version's magic.
+    fn magic(&mut self) -> Result<(), CheckpointError> {
+        match self.lines.next() {
+            Some(MAGIC) => Ok(()),
+            Some(l) if l.starts_with(MAGIC_PREFIX) => Err(self.invalid(format!(
+                "it is `{l}`, written by another version; this one reads `{MAGIC}`"
+            ))),
+            _ => Err(self.invalid(format!("first line is not `{MAGIC}`"))),
+        }
+    }
+
+    /// The values of the next line, which must be `key`'s.
+    fn field(&mut self, key: &str) -> Result<Vec<&'a str>, CheckpointError> {
+        let line = self.lines.next().ok_or_else(|| self.invalid(format!("no `{key}` line")))?;
+        let mut words = line.split(' ');
+        if words.next() != Some(key) {
+            return Err(self.invalid(format!("expected a `{key}` line, found `{line}`")));
+        }
+        Ok(words.collect())
+    }
+
+    /// The one value of the next line, `key`'s.
+    fn one(&mut self, key: &str) -> Result<&'a str, CheckpointError> {
+        match self.field(key)?.as_slice() {
+            [w] => Ok(w),
+            _ => Err(self.invalid(format!("`{key}` needs one value"))),
+        }
+    }
+
+    fn number(&self, key: &str, w: &str) -> Result<f64, CheckpointError> {
+        w.parse::<f64>().map_err(|_| self.invalid(format!("`{key}`: {w:?} is not a number")))
+    }
+
+    /// The `count` numbers of the next line, `key`'s.
+    fn values(&mut self, key: &str, count: usize) -> Result<Vec<f64>, CheckpointError> {
+        let words = self.field(key)?;
+        if words.len() != count {
+            return Err(self.invalid(format!("`{key}` needs {count} values, has {}", words.len())));
+        }
+        words.iter().map(|w| self.number(key, w)).collect()
+    }
+
+    /// The lines from `instance` to `params` (which must say `n`).
+    fn identity(&mut self, n: usize) -> Result<Identity, CheckpointError> {
+        let instance = self.one("instance")?.to_owned();
+        let model = self.one("model")?.to_owned();
+        let v_supply = self.one("v_supply")?;
+        let scaling_words = self.field("scaling")?;
+        let params = self.one("params")?;
+        if params != n.to_string() {
+            return Err(
+                self.invalid(format!("made for {params} parameters, this estimator has {n}"))
+            );
+        }
+        let v_supply = self.number("v_supply", v_supply)?;
+        if scaling_words.len() != 5 {
+            return Err(
+                self.invalid(format!("`scaling` needs 5 values, has {}", scaling_words.len()))
+            );
+        }
+        let mut scaling = [0.0; 5];
+        for (s, w) in scaling.iter_mut().zip(&scaling_words) {
+            *s = self.number("scaling", w)?;
+        }
+        Ok(Identity { instance, model, v_supply, scaling })
+    }
+
+    /// The `winding_c` line; a file without it (written before it existed)
+    /// reads as `none`.
+    fn winding_c(&mut self) -> Result<Option<f64>, CheckpointError> {
+        let Some(l) = self.lines.next() else { return Ok(None) };
+        match l.strip_prefix("winding_c ") {
+            Some("none") => Ok(None),
+            Some(w) => {
+                let t = self.number("winding_c", w)?;
+                if !(t > -100.0 && t < 500.0) {
+                    return Err(self.invalid(format!("`winding_c` {t} °C is not a temperature")));
+                }
+                Ok(Some(t))
+            }
+            None => Err(self.invalid(format!("expected a `winding_c` line, found `{l}`"))),
+        }
     }
 }
 

@@ -1,338 +1,487 @@
-//! The estimator's tables of the one config file (`runtime::ConfigFile`):
-//! `[estimator]` ([`EstimatorConfig`], with `[estimator.realtime]`) and
-//! `[motor]` ([`MotorConfig`]); and `[scaling]`, whose factors a checkpoint
-//! records (a checkpoint made under other scaling is not resumed).
+//! The estimator's tables of the one configuration (`runtime::ConfigFile`),
+//! and [`resolve`], the one way from a configuration and a command line to
+//! the [`RunOptions`] of a run.
 //!
-//! ```toml
-//! [motor]
-//! v_supply = 24.0              # V
-//! thermal_model = true         # take the coil's heating out of R̂ by the winding's thermal model
-//! coil_r20_ohm = 2.0793        # the healthy coil's R at 20 °C (Ω), 2/3 (R1+R2+R3)
-//! thermal_resistance_k_per_w = 6.0
-//! thermal_tau_s = 150.0
-//! ambient_c = 25.0
-//! ke_nominal_v_per_rpm = 0.0295   # the motor's K_E: R̂ is normalised to it against the supply's error
+//! Each table deserialises straight into the settings structs the model
+//! uses, so each default is written once, in the struct that uses it:
 //!
-//! [estimator]
-//! forgetting_factor = 0.9999   # λ
-//! p0_diag = [100.0, 0.01]      # P0 = diag(Ω², (V/rpm)²)
-//! theta0 = [0.0, 0.0]          # θ0 = [R Ω, K_E V/rpm]
-//! min_excitation = 1e-6        # 0 turns the excitation guard off
-//! excitation_window = 500.0    # frames
-//! min_information = 1e-9       # floor on φᵀPφ; 0 turns it off
-//! # max_trace = 1000.0         # default 10 × trace(P0)
-//! pwm_min = 0.05
-//! period_ms = 20
-//! deadline_tolerance_ms = 10   # a frame later than period + this is a miss
-//! # checkpoint = "estimator.ckpt"   # relative to the state directory; default: estimator.ckpt there
-//! checkpoint_interval_ms = 5000
-//! change_threshold = 18.0      # CUSUM h on the electrical innovations (σ); 0: off
-//! change_drift = 0.5           # CUSUM k (σ)
-//! change_baseline_frames = 250 # the innovations' baseline time constant
-//! change_holdoff_frames = 50   # no test while the estimate re-converges
-//! load_change_threshold = 18.0 # CUSUM h on the motor current (σ); 0: off
-//! load_memory_frames = 500.0   # memory of the mean current Ī
-//! gate_innovation = 6.0        # hold out a frame whose innovation |z| exceeds this (σ); 0: off
-//! gate_rpm_step = 40.0         # … whose speed moved more than this per frame (rpm); 0: off
-//! gate_pwm_step = 0.2          # … whose duty moved more than this per frame; 0: off
-//! gate_ib_step = 1.5           # … whose bridge current moved more than this per frame (A); 0: off
-//! gate_run_frames = 3          # this many gated frames in a row are a change, not outliers
+//! | table | struct | made of |
+//! |---|---|---|
+//! | `[motor]` | [`MotorSettings`] | [`ThermalSettings`](crate::ThermalSettings) flattened |
+//! | `[estimator]` | [`EstimatorConfig`] | [`RlsSettings`] and [`ModelSettings`] (itself [`DetectorSettings`](crate::DetectorSettings) and [`GateSettings`](crate::GateSettings)) flattened, the process's keys, `[estimator.realtime]` |
 //!
-//! [estimator.realtime]
-//! # cpu = 1
-//! # fifo_priority = 50
-//! # mlockall = true
-//! ```
+//! The frame period is `[link] period_ms` ([`ConfigFile::period_ms`]);
+//! `[estimator] period_ms`, which once repeated it, is accepted only when
+//! it says the same. `[scaling]` is read for the checkpoint's identity (a
+//! checkpoint made under other scaling is not resumed).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use nalgebra::Vector2;
+use runtime::args::EstimatorArgs;
+use runtime::config::{Origin, Table};
 use runtime::{ConfigError, ConfigFile, Realtime};
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
+use shared::{Delivery, Scaling};
 
-use crate::change::DetectorSettings;
-use crate::gate::GateSettings;
-use crate::model::{ModelSettings, SettingsError};
+use crate::checkpoint::{Identity, model_id};
+use crate::model::{ModelSettings, MotorSettings, Settings};
 use crate::rls::RlsSettings;
-use crate::thermal::ThermalSettings;
 
-/// `[motor]`: facts of the motor not on the wire.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct MotorConfig {
-    /// Supply voltage V_supply (V). By default, 24.
-    pub v_supply: f64,
-    /// Refer R̂ to 20 °C through the winding's thermal model. By default, true.
-    pub thermal_model: bool,
-    /// The healthy coil's equivalent R at 20 °C (Ω). By default, 2.0793.
-    pub coil_r20_ohm: f64,
-    /// Thermal resistance winding → ambient (K/W). By default, 6.0.
-    pub thermal_resistance_k_per_w: f64,
-    /// Thermal time constant (s). By default, 150.
-    pub thermal_tau_s: f64,
-    /// Ambient temperature (°C). By default, 25.
-    pub ambient_c: f64,
-    /// The motor's K_E (V/rpm), which R̂ is normalised to. By default, 0.0295.
-    pub ke_nominal_v_per_rpm: f64,
-}
+/// The checkpoint's file name in the state directory when
+/// `[estimator] checkpoint` does not name one.
+pub const CHECKPOINT_FILE: &str = "estimator.ckpt";
 
-impl Default for MotorConfig {
-    fn default() -> Self {
-        let t = ThermalSettings::default();
-        Self {
-            v_supply: ModelSettings::default().v_supply,
-            thermal_model: true,
-            coil_r20_ohm: t.coil_r20_ohm,
-            thermal_resistance_k_per_w: t.resistance_k_per_w,
-            thermal_tau_s: t.tau_s,
-            ambient_c: t.ambient_c,
-            ke_nominal_v_per_rpm: ModelSettings::default().ke_nominal_v_per_rpm,
-        }
-    }
-}
-
-/// `[estimator]`: RLS settings, period, checkpoint, real-time wishes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+/// Recursive least squares of θ = [ΔR, K_E] (θ = [R, K_E] without the
+/// thermal model), change detection and the mean current. Read by the
+/// estimator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
 pub struct EstimatorConfig {
-    /// Forgetting factor λ. By default, 0.9999.
-    pub forgetting_factor: f64,
-    /// Diagonal of P0. By default, [100, 0.01].
-    pub p0_diag: [f64; 2],
-    /// θ0 = [R Ω, K_E V/rpm]. By default, [0, 0].
-    pub theta0: [f64; 2],
-    /// Excitation below which updates are withheld. By default, 1e-6.
-    pub min_excitation: f64,
-    /// Excitation window (frames). By default, 500.
-    pub excitation_window: f64,
-    /// Floor on φᵀPφ. By default, 1e-9.
-    pub min_information: f64,
-    /// Bound on trace(P). By default, 10 × trace(P0).
-    pub max_trace: Option<f64>,
-    /// Minimum duty for a frame to be used. By default, 0.05.
-    pub pwm_min: f64,
-    /// Frame period (ms). By default, 20.
-    pub period_ms: u64,
-    /// How late a frame may be before its period counts as a miss (ms). By
-    /// default, 10.
+    /// The recursion.
+    #[serde(flatten)]
+    pub rls: RlsSettings<2>,
+    /// How the model takes frames: duty floor, change detection, the load
+    /// channel, the gate.
+    #[serde(flatten)]
+    pub model: ModelSettings,
+    /// ms, the frame period, once a copy of `[link] period_ms`: accepted only
+    /// equal to it; leave it out.
+    #[schemars(example = 20)]
+    pub period_ms: Option<u64>,
+    /// ms, how late after its period a frame may come before the period
+    /// counts as a deadline miss.
     pub deadline_tolerance_ms: u64,
-    /// Checkpoint file. By default, `estimator.ckpt` in the instance's
-    /// state directory.
+    /// checkpoint file, relative to the instance's state directory
+    /// (not set: estimator.ckpt there).
+    #[schemars(example = "/var/lib/fdi/motor0/estimator.ckpt")]
     pub checkpoint: Option<PathBuf>,
-    /// Checkpoint interval (ms). By default, 5000.
+    /// ms, how often a changed estimate is checkpointed.
     pub checkpoint_interval_ms: u64,
-    /// CUSUM threshold h on the electrical innovations (σ); 0 turns
-    /// detection off. By default, 18.
-    pub change_threshold: f64,
-    /// CUSUM drift k (σ), both channels. By default, 0.5.
-    pub change_drift: f64,
-    /// Time constant of the innovations' baseline (frames). By default, 250.
-    pub change_baseline_frames: f64,
-    /// Frames without a test after a change. By default, 50.
-    pub change_holdoff_frames: u32,
-    /// CUSUM threshold h on the motor current (σ); 0 turns it off. By default, 18.
-    pub load_change_threshold: f64,
-    /// Memory of the mean current Ī (frames). By default, 500.
-    pub load_memory_frames: f64,
-    /// The innovation gate (σ); 0 turns it off. By default, 6.
-    pub gate_innovation: f64,
-    /// Largest speed step per frame (rpm); 0 turns it off. By default, 40.
-    pub gate_rpm_step: f64,
-    /// Largest duty step per frame; 0 turns it off. By default, 0.2.
-    pub gate_pwm_step: f64,
-    /// Largest bridge-current step per frame (A); 0 turns it off. By default, 1.5.
-    pub gate_ib_step: f64,
-    /// Gated frames in a row that make a change. By default, 3.
-    pub gate_run_frames: u32,
-    /// `[estimator.realtime]`. By default, nothing asked.
+    /// Real time of the estimator's frame thread (see `[link.realtime]`).
     pub realtime: Realtime,
 }
 
 impl Default for EstimatorConfig {
     fn default() -> Self {
-        let rls = RlsSettings::<2>::default();
         Self {
-            forgetting_factor: rls.forgetting_factor,
-            p0_diag: rls.p0_diag.into(),
-            theta0: rls.theta0.into(),
-            min_excitation: rls.min_excitation,
-            excitation_window: rls.excitation_window,
-            min_information: rls.min_information,
-            max_trace: rls.max_trace,
-            pwm_min: ModelSettings::default().pwm_min,
-            period_ms: u64::from(shared::protocol::DEFAULT_PERIOD_MS),
+            rls: RlsSettings::default(),
+            model: ModelSettings::default(),
+            period_ms: None,
+            // half a period at 20 ms: the board's jitter is far below it
             deadline_tolerance_ms: 10,
             checkpoint: None,
+            // the state moves little in 5 s at λ = 0.9999, and the disk is not worn
             checkpoint_interval_ms: 5000,
-            change_threshold: DetectorSettings::default().threshold,
-            change_drift: DetectorSettings::default().drift,
-            change_baseline_frames: DetectorSettings::default().baseline_frames,
-            change_holdoff_frames: DetectorSettings::default().holdoff_frames,
-            load_change_threshold: DetectorSettings::default().threshold,
-            load_memory_frames: ModelSettings::default().load_memory_frames,
-            gate_innovation: GateSettings::default().innovation,
-            gate_rpm_step: GateSettings::default().rpm_step,
-            gate_pwm_step: GateSettings::default().pwm_step,
-            gate_ib_step: GateSettings::default().ib_step,
-            gate_run_frames: GateSettings::default().run_frames,
             realtime: Realtime::default(),
         }
     }
 }
 
-/// Both tables, as read from a config file.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Config {
-    /// `[estimator]`.
-    pub estimator: EstimatorConfig,
-    /// `[motor]`.
-    pub motor: MotorConfig,
-    /// `[scaling]` (acquisition's): only to tell whether a checkpoint fits.
-    pub scaling: shared::Scaling,
-}
+impl Table for EstimatorConfig {
+    const NAME: &'static str = "estimator";
 
-impl Config {
-    /// Takes `[estimator]` and `[motor]` out of `file` (defaults where absent).
-    pub fn from_file(file: &ConfigFile) -> Result<Self, ConfigError> {
-        Ok(Self {
-            estimator: file.table("estimator")?,
-            motor: file.table("motor")?,
-            scaling: file.table("scaling")?,
-        })
-    }
-
-    /// The RLS settings.
-    pub fn rls(&self) -> RlsSettings<2> {
-        let e = &self.estimator;
-        RlsSettings {
-            forgetting_factor: e.forgetting_factor,
-            p0_diag: Vector2::from(e.p0_diag),
-            theta0: Vector2::from(e.theta0),
-            min_excitation: e.min_excitation,
-            excitation_window: e.excitation_window,
-            min_information: e.min_information,
-            max_trace: e.max_trace,
+    fn validate(&self) -> Result<(), String> {
+        self.rls.validate().map_err(|e| e.to_string())?;
+        self.model.check()?;
+        if self.checkpoint_interval_ms == 0 {
+            return Err("checkpoint_interval_ms = 0: give at least 1 ms, e.g. 5000".into());
         }
-    }
-
-    /// The process-model settings.
-    pub fn model(&self) -> ModelSettings {
-        let (e, m) = (&self.estimator, &self.motor);
-        let change = DetectorSettings {
-            drift: e.change_drift,
-            threshold: e.change_threshold,
-            baseline_frames: e.change_baseline_frames,
-            holdoff_frames: e.change_holdoff_frames,
-            ..DetectorSettings::default()
-        };
-        ModelSettings {
-            v_supply: m.v_supply,
-            pwm_min: e.pwm_min,
-            period_s: e.period_ms as f64 / 1000.0,
-            thermal: m.thermal_model.then_some(ThermalSettings {
-                coil_r20_ohm: m.coil_r20_ohm,
-                resistance_k_per_w: m.thermal_resistance_k_per_w,
-                tau_s: m.thermal_tau_s,
-                ambient_c: m.ambient_c,
-            }),
-            change,
-            load_change: DetectorSettings { threshold: e.load_change_threshold, ..change },
-            load_memory_frames: e.load_memory_frames,
-            gate: GateSettings {
-                innovation: e.gate_innovation,
-                rpm_step: e.gate_rpm_step,
-                pwm_step: e.gate_pwm_step,
-                ib_step: e.gate_ib_step,
-                run_frames: e.gate_run_frames,
-            },
-            ke_nominal_v_per_rpm: m.ke_nominal_v_per_rpm,
-        }
-    }
-
-    /// Period, deadline tolerance and checkpoint interval.
-    pub fn timing(&self) -> Result<Timing, SettingsError> {
-        let e = &self.estimator;
-        for (name, ms) in
-            [("period_ms", e.period_ms), ("checkpoint_interval_ms", e.checkpoint_interval_ms)]
-        {
-            if ms == 0 {
-                return Err(SettingsError::Duration(name));
-            }
-        }
-        Ok(Timing {
-            period: Duration::from_millis(e.period_ms),
-            deadline_tolerance: Duration::from_millis(e.deadline_tolerance_ms),
-            checkpoint_interval: Duration::from_millis(e.checkpoint_interval_ms),
-        })
-    }
-
-    /// Checks every value.
-    pub fn validate(&self) -> Result<(), SettingsError> {
-        self.rls().validate()?;
-        self.model().validate()?;
-        self.timing()?;
-        self.estimator
-            .realtime
-            .validate("estimator.realtime")
-            .map_err(|e| SettingsError::Realtime(e.to_string()))?;
-        Ok(())
+        self.realtime.validate("estimator.realtime").map_err(|e| format!("realtime.{}", e.message))
     }
 }
 
-/// The estimator process's times.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Timing {
-    /// Frame period.
-    pub period: Duration,
-    /// Lateness allowed before a period counts as a miss.
+impl Table for MotorSettings {
+    const NAME: &'static str = "motor";
+
+    fn validate(&self) -> Result<(), String> {
+        self.check()
+    }
+}
+
+/// Everything the estimator process runs with: [`resolve`] makes it from the
+/// configuration and the command line, checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunOptions {
+    /// Instance name: services `fdi/<instance>/…`.
+    pub instance: String,
+    /// Publisher back-pressure (`--lossless`: [`Delivery::Lossless`]).
+    pub delivery: Delivery,
+    /// What the estimator is made from (its period is `[link] period_ms`).
+    pub settings: Settings,
+    /// `[scaling]`: only to tell whether a checkpoint fits.
+    pub scaling: Scaling,
+    /// A frame later than its period by more than this is a deadline miss
+    /// (`[estimator] deadline_tolerance_ms`).
     pub deadline_tolerance: Duration,
-    /// Checkpoint interval.
+    /// Checkpoint file, if any (`--checkpoint`, else `[estimator]
+    /// checkpoint` in the state directory, else [`CHECKPOINT_FILE`] there).
+    pub checkpoint: Option<PathBuf>,
+    /// How often a changed state is checkpointed (`--checkpoint-interval-ms`,
+    /// else `[estimator] checkpoint_interval_ms`).
     pub checkpoint_interval: Duration,
+    /// `[estimator.realtime]`.
+    pub realtime: Realtime,
+}
+
+impl RunOptions {
+    /// What this run's checkpoints are valid for.
+    pub fn identity(&self) -> Identity {
+        let mut id = Identity::new(&self.instance, self.settings.motor.v_supply, &self.scaling);
+        id.model = model_id(self.settings.motor.thermal_model).to_owned();
+        id
+    }
+
+    /// A wait longer than this without a frame is a deadline miss: the
+    /// period and its tolerance.
+    pub fn deadline(&self) -> Duration {
+        self.settings.period + self.deadline_tolerance
+    }
+}
+
+/// The error of a value `origin` set.
+fn at(origin: Origin, message: String) -> ConfigError {
+    match origin.path() {
+        Some(path) => ConfigError::Invalid { path: path.to_owned(), message },
+        None => ConfigError::Other { subject: origin.to_string(), message },
+    }
+}
+
+/// The command line's flags that are keys, as the configuration's last layer.
+fn set_flags(file: &mut ConfigFile, args: &EstimatorArgs) -> Result<(), ConfigError> {
+    if let Some(path) = &args.checkpoint {
+        // The caller's path, relative to the working directory: made
+        // absolute, it wins over the state directory it is joined to.
+        let flag = || Origin::Flag("--checkpoint");
+        let path = std::path::absolute(path)
+            .map_err(|e| at(flag(), format!("{}: {e}", path.display())))?;
+        let text =
+            path.to_str().ok_or_else(|| at(flag(), format!("{} is not UTF-8", path.display())))?;
+        file.set_flag("estimator", "checkpoint", text, "--checkpoint");
+    }
+    if let Some(ms) = args.checkpoint_interval_ms {
+        let ms = i64::try_from(ms).unwrap_or(i64::MAX);
+        file.set_flag("estimator", "checkpoint_interval_ms", ms, "--checkpoint-interval-ms");
+    }
+    Ok(())
+}
+
+/// The frame period: `[link] period_ms`, with `[estimator] period_ms`
+/// accepted only when it says the same.
+fn period(file: &ConfigFile, table: &EstimatorConfig) -> Result<Duration, ConfigError> {
+    let link = file.period_ms()?;
+    match table.period_ms {
+        Some(ms) if ms != u64::from(link) => Err(at(
+            file.origin_of(&["estimator", "period_ms"]),
+            format!(
+                "[estimator] period_ms = {ms} differs from [link] period_ms = {link}; remove [estimator] period_ms (the period is [link] period_ms)"
+            ),
+        )),
+        _ => Ok(Duration::from_millis(u64::from(link))),
+    }
+}
+
+/// The estimator's settings of an instance, as its process would run with
+/// them: `[estimator]`, `[motor]`, `[scaling]` and `[link] period_ms` of
+/// `file`, with the flags of `args` over them, and the checkpoint in
+/// `state_dir` (the instance's state directory, `runtime::state::resolve`;
+/// only joined to here, never touched). Every value is checked: the
+/// estimator's `main`, `fdi check` and the launcher call this before
+/// anything starts, and an error names the file or flag and the key.
+pub fn resolve(
+    file: &ConfigFile,
+    args: &EstimatorArgs,
+    state_dir: &Path,
+) -> Result<RunOptions, ConfigError> {
+    let mut file = file.clone();
+    set_flags(&mut file, args)?;
+    let table: EstimatorConfig = file.get()?;
+    let settings = Settings {
+        rls: table.rls,
+        model: table.model,
+        motor: file.get()?,
+        period: period(&file, &table)?,
+    };
+    let checkpoint =
+        state_dir.join(table.checkpoint.as_deref().unwrap_or(CHECKPOINT_FILE.as_ref()));
+    Ok(RunOptions {
+        instance: args.common.instance.clone(),
+        delivery: if args.common.lossless { Delivery::Lossless } else { Delivery::RealTime },
+        settings,
+        scaling: file.get()?,
+        deadline_tolerance: Duration::from_millis(table.deadline_tolerance_ms),
+        checkpoint: Some(checkpoint),
+        checkpoint_interval: Duration::from_millis(table.checkpoint_interval_ms),
+        realtime: table.realtime,
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::Path;
+    use runtime::args::Common;
+    use runtime::config::schema::TableDoc;
 
-    #[test]
-    fn empty_file_gives_the_documented_defaults() {
-        let sut = Config::from_file(&ConfigFile::empty()).unwrap();
-        assert_eq!(sut.rls(), RlsSettings::default());
-        assert_eq!(sut.model(), ModelSettings::default());
-        assert_eq!(sut.timing().unwrap().period, Duration::from_millis(20));
-        assert!(sut.estimator.checkpoint.is_none());
+    fn file(text: &str) -> ConfigFile {
+        ConfigFile::parse(Path::new("x.toml"), text).unwrap()
+    }
+
+    fn args() -> EstimatorArgs {
+        EstimatorArgs { common: Common::for_instance("pump1"), ..EstimatorArgs::default() }
+    }
+
+    fn sut(text: &str) -> Result<RunOptions, String> {
+        resolve(&file(text), &args(), Path::new("/state/pump1")).map_err(|e| e.to_string())
     }
 
     #[test]
-    fn reads_both_tables_and_realtime() {
-        let text = "[motor]\nv_supply = 12.0\n[estimator]\nforgetting_factor = 0.999\n\
-                    checkpoint = \"/tmp/x.ckpt\"\n[estimator.realtime]\ncpu = 1\n";
-        let file = ConfigFile::parse(Path::new("x.toml"), text).unwrap();
-        let sut = Config::from_file(&file).unwrap();
-        assert_eq!(sut.model().v_supply, 12.0);
-        assert_eq!(sut.rls().forgetting_factor, 0.999);
-        assert_eq!(sut.estimator.realtime.cpu, Some(1));
-        assert_eq!(sut.estimator.checkpoint.as_deref(), Some(Path::new("/tmp/x.ckpt")));
-        sut.validate().unwrap();
+    fn an_empty_file_gives_the_defaults_of_the_structs() {
+        let o = sut("").unwrap();
+        assert_eq!(o.settings, Settings::default());
+        assert_eq!(o.scaling, Scaling::default());
+        assert_eq!(o.deadline(), Duration::from_millis(30));
+        assert_eq!(o.checkpoint_interval, Duration::from_millis(5000));
+        assert_eq!(o.checkpoint.as_deref(), Some(Path::new("/state/pump1/estimator.ckpt")));
+        assert_eq!((o.instance.as_str(), o.delivery), ("pump1", Delivery::RealTime));
+        assert_eq!(o.realtime, Realtime::default());
+    }
+
+    /// Every key of `[motor]` and `[estimator]` as the shipped file and
+    /// README name them, each off its default.
+    const EVERY_KEY: &str = r#"
+[motor]
+v_supply = 12.0
+thermal_model = false
+coil_r20_ohm = 2.5
+thermal_resistance_k_per_w = 7.0
+thermal_tau_s = 151.0
+ambient_c = 30.0
+ke_nominal_v_per_rpm = 0.03
+
+[estimator]
+forgetting_factor = 0.999
+p0_diag = [10.0, 0.02]
+theta0 = [1.0, 0.01]
+min_excitation = 1e-5
+excitation_window = 400.0
+min_information = 1e-8
+max_trace = 500.0
+pwm_min = 0.1
+period_ms = 20
+deadline_tolerance_ms = 5
+checkpoint = "e.ckpt"
+checkpoint_interval_ms = 1000
+change_threshold = 18.0
+change_drift = 0.5
+change_baseline_frames = 200.0
+change_holdoff_frames = 40
+load_change_threshold = 16.0
+load_memory_frames = 600.0
+gate_innovation = 7.0
+gate_rpm_step = 41
+gate_pwm_step = 0.3
+gate_ib_step = 1.6
+gate_run_frames = 4
+
+[estimator.realtime]
+cpu = 1
+"#;
+
+    #[test]
+    fn every_key_of_today_lands_in_the_field_that_uses_it() {
+        let o = sut(EVERY_KEY).unwrap();
+        let (r, m, motor) = (o.settings.rls, o.settings.model, o.settings.motor);
+        assert_eq!(
+            (r.forgetting_factor, r.p0_diag.into(), r.theta0.into()),
+            (0.999, [10.0, 0.02], [1.0, 0.01])
+        );
+        assert_eq!((r.min_excitation, r.excitation_window, r.min_information), (1e-5, 400.0, 1e-8));
+        assert_eq!(r.max_trace, Some(500.0));
+        assert_eq!((m.pwm_min, m.load_change_threshold, m.load_memory_frames), (0.1, 16.0, 600.0));
+        let c = m.change;
+        assert_eq!(
+            (c.threshold, c.drift, c.baseline_frames, c.holdoff_frames),
+            (18.0, 0.5, 200.0, 40)
+        );
+        // not keys: their defaults
+        let d = crate::DetectorSettings::default();
+        assert_eq!((c.spread_frames, c.warmup_frames), (d.spread_frames, d.warmup_frames));
+        let g = m.gate;
+        assert_eq!(
+            (g.innovation, g.rpm_step, g.pwm_step, g.ib_step, g.run_frames),
+            (7.0, 41.0, 0.3, 1.6, 4)
+        );
+        assert_eq!(
+            (motor.v_supply, motor.thermal_model, motor.ke_nominal_v_per_rpm),
+            (12.0, false, 0.03)
+        );
+        let t = motor.thermal;
+        assert_eq!(
+            (t.coil_r20_ohm, t.resistance_k_per_w, t.tau_s, t.ambient_c),
+            (2.5, 7.0, 151.0, 30.0)
+        );
+        assert_eq!(o.deadline(), Duration::from_millis(25));
+        assert_eq!(o.checkpoint.as_deref(), Some(Path::new("/state/pump1/e.ckpt")));
+        assert_eq!(o.checkpoint_interval, Duration::from_millis(1000));
+        assert_eq!(o.realtime.cpu, Some(1));
     }
 
     #[test]
-    fn unknown_key_is_an_error_naming_it() {
-        let file = ConfigFile::parse(Path::new("x.toml"), "[estimator]\nlambda = 0.9\n").unwrap();
-        let e = Config::from_file(&file).unwrap_err().to_string();
-        assert!(e.contains("lambda"), "{e}");
+    fn the_tables_have_exactly_the_keys_of_today() {
+        let keys = |doc: TableDoc| -> Vec<String> {
+            doc.flat().into_iter().map(|(k, _)| k).collect::<Vec<_>>()
+        };
+        let motor = keys(TableDoc::of::<MotorSettings>());
+        assert_eq!(
+            motor,
+            [
+                "v_supply",
+                "thermal_model",
+                "coil_r20_ohm",
+                "thermal_resistance_k_per_w",
+                "thermal_tau_s",
+                "ambient_c",
+                "ke_nominal_v_per_rpm"
+            ]
+        );
+        let mut estimator = keys(TableDoc::of::<EstimatorConfig>());
+        let mut want: Vec<String> = file(EVERY_KEY)
+            .table::<toml::Table>("estimator")
+            .unwrap()
+            .iter()
+            .flat_map(|(k, v)| match v.as_table() {
+                Some(sub) => sub.keys().map(|s| format!("{k}.{s}")).collect(),
+                None => vec![k.clone()],
+            })
+            .collect();
+        want.extend(["realtime.fifo_priority".to_owned(), "realtime.mlockall".to_owned()]);
+        estimator.sort();
+        want.sort();
+        assert_eq!(estimator, want);
+        for doc in [TableDoc::of::<MotorSettings>(), TableDoc::of::<EstimatorConfig>()] {
+            for (k, d) in doc.flat() {
+                assert!(!d.doc.is_empty(), "[{}] {k} has no doc", doc.name);
+                assert!(!d.doc.contains("By default"), "[{}] {k} states its default", doc.name);
+                assert!(d.default.is_some() || d.example.is_some(), "[{}] {k}", doc.name);
+            }
+        }
     }
 
     #[test]
-    fn validate_names_the_bad_key() {
-        let file = ConfigFile::parse(Path::new("x.toml"), "[estimator]\nforgetting_factor = 1.5\n")
-            .unwrap();
-        let e = Config::from_file(&file).unwrap().validate().unwrap_err().to_string();
-        assert!(e.contains("[estimator]") && e.contains("forgetting factor"), "{e}");
-        let file = ConfigFile::parse(Path::new("x.toml"), "[motor]\nv_supply = -1.0\n").unwrap();
-        let e = Config::from_file(&file).unwrap().validate().unwrap_err().to_string();
-        assert!(e.contains("v_supply"), "{e}");
+    fn an_unknown_key_is_an_error_naming_it_and_the_file() {
+        let e = sut("[estimator]\nlambda = 0.9\n").unwrap_err();
+        assert!(e.starts_with("config file x.toml: [estimator]: unknown field `lambda`"), "{e}");
+        let e = sut("[motor]\nthermal_tau = 9.0\n").unwrap_err();
+        assert!(e.contains("[motor]: unknown field `thermal_tau`"), "{e}");
+        // a field's own name, where its key is another
+        let e = sut("[estimator]\nrpm_step = 9.0\n").unwrap_err();
+        assert!(e.contains("unknown field `rpm_step`"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_value_names_the_table_and_the_key() {
+        let e = sut("[estimator]\nforgetting_factor = 1.5\n").unwrap_err();
+        assert!(e.contains("[estimator] forgetting factor 1.5"), "{e}");
+        let e = sut("[motor]\nv_supply = -1.0\n").unwrap_err();
+        assert!(e.contains("[motor] v_supply = -1"), "{e}");
+        let e = sut("[estimator]\ngate_rpm_step = -1.0\n").unwrap_err();
+        assert!(e.contains("[estimator] gate_rpm_step = -1"), "{e}");
+        let e = sut("[estimator]\ncheckpoint_interval_ms = 0\n").unwrap_err();
+        assert!(e.contains("[estimator] checkpoint_interval_ms = 0"), "{e}");
+        let e = sut("[motor]\nthermal_tau_s = 0.0\n").unwrap_err();
+        assert!(e.contains("[motor] thermal_tau_s = 0"), "{e}");
+        // without the thermal model its constants are not used
+        sut("[motor]\nthermal_model = false\nthermal_tau_s = 0.0\n").unwrap();
+        let e = sut("[estimator.realtime]\nfifo_priority = 500\n").unwrap_err();
+        assert!(e.contains("[estimator] realtime.fifo_priority = 500"), "{e}");
+        let e = sut("[estimator]\np0_diag = [1.0]\n").unwrap_err();
+        assert!(
+            e.ends_with("[estimator]: invalid length 1, expected an array of 2 numbers"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_period_is_links_and_an_equal_estimator_period_is_accepted() {
+        let o = sut("[link]\nperiod_ms = 10\n").unwrap();
+        assert_eq!(o.settings.period, Duration::from_millis(10));
+        assert_eq!(o.deadline(), Duration::from_millis(20));
+        let o = sut("[link]\nperiod_ms = 10\n[estimator]\nperiod_ms = 10\n").unwrap();
+        assert_eq!(o.settings.period, Duration::from_millis(10));
+        let o = sut("[estimator]\nperiod_ms = 20\n").unwrap();
+        assert_eq!(o.settings.period, Duration::from_millis(20));
+    }
+
+    #[test]
+    fn a_different_estimator_period_is_one_line_naming_both_keys() {
+        let e = sut("[link]\nperiod_ms = 20\n[estimator]\nperiod_ms = 10\n").unwrap_err();
+        assert_eq!(
+            e,
+            "config file x.toml: [estimator] period_ms = 10 differs from [link] period_ms = 20; \
+             remove [estimator] period_ms (the period is [link] period_ms)"
+        );
+        // against [link]'s default too
+        let e = sut("[estimator]\nperiod_ms = 40\n").unwrap_err();
+        assert!(e.contains("period_ms = 40 differs from [link] period_ms = 20"), "{e}");
+    }
+
+    #[test]
+    fn flags_override_the_file() {
+        let f =
+            file("[estimator]\ncheckpoint = \"/elsewhere/e.ckpt\"\ncheckpoint_interval_ms = 9\n");
+        let a = EstimatorArgs {
+            common: Common { lossless: true, ..Common::for_instance("m2") },
+            checkpoint: Some("/flag/x.ckpt".into()),
+            checkpoint_interval_ms: Some(250),
+        };
+        let o = resolve(&f, &a, Path::new("/state/m2")).unwrap();
+        assert_eq!(o.checkpoint.as_deref(), Some(Path::new("/flag/x.ckpt")));
+        assert_eq!(o.checkpoint_interval, Duration::from_millis(250));
+        assert_eq!((o.instance.as_str(), o.delivery), ("m2", Delivery::Lossless));
+        // a relative --checkpoint is the caller's, not the state directory's
+        let a = EstimatorArgs { checkpoint: Some("rel.ckpt".into()), ..args() };
+        let o = resolve(&f, &a, Path::new("/state/m2")).unwrap();
+        let cwd = std::env::current_dir().unwrap();
+        assert_eq!(o.checkpoint, Some(cwd.join("rel.ckpt")));
+        // the file's absolute path wins over the state directory
+        let o = resolve(&f, &args(), Path::new("/state/m2")).unwrap();
+        assert_eq!(o.checkpoint.as_deref(), Some(Path::new("/elsewhere/e.ckpt")));
+        // the caller's file is left as it was
+        assert_eq!(
+            f.origin_of(&["estimator", "checkpoint_interval_ms"]),
+            Origin::Given("x.toml".into())
+        );
+    }
+
+    #[test]
+    fn fdi_config_shows_each_flattened_key_with_its_origin() {
+        let mut f = file("[estimator]\ngate_rpm_step = 41.0\n[estimator.realtime]\ncpu = 1\n");
+        f.set_flag("estimator", "checkpoint_interval_ms", 250, "--checkpoint-interval-ms");
+        let sut = f.effective::<EstimatorConfig>().unwrap();
+        let find = |key: &str| sut.iter().find(|s| s.key == key).unwrap_or_else(|| panic!("{key}"));
+        let s = find("estimator.gate_rpm_step");
+        assert_eq!(
+            (s.value.clone(), s.origin.to_string()),
+            (Some(41.0.into()), "--config x.toml".into())
+        );
+        let s = find("estimator.checkpoint_interval_ms");
+        assert_eq!(s.origin.to_string(), "flag --checkpoint-interval-ms");
+        let s = find("estimator.change_threshold");
+        assert_eq!((s.value.clone(), s.origin.clone()), (Some(15.0.into()), Origin::Default));
+        assert_eq!(find("estimator.max_trace").value, None);
+        assert_eq!(find("estimator.realtime.cpu").value, Some(1.into()));
+        let motor = ConfigFile::empty().effective::<MotorSettings>().unwrap();
+        assert_eq!(motor.len(), 7);
+        assert!(motor.iter().any(|s| s.key == "motor.thermal_tau_s"));
+    }
+
+    #[test]
+    fn the_identity_names_the_model_the_run_uses() {
+        let o = sut("").unwrap();
+        assert_eq!(o.identity().model, crate::MODEL_ID_THERMAL);
+        assert_eq!(o.identity().instance, "pump1");
+        let o = sut("[motor]\nthermal_model = false\nv_supply = 12.0\n").unwrap();
+        assert_eq!((o.identity().model.as_str(), o.identity().v_supply), (crate::MODEL_ID, 12.0));
     }
 }

@@ -16,44 +16,61 @@
 //!
 //! What keeps the gate from hiding a real fault: an undetected error is
 //! one frame, an abrupt change is a lasting shift. A run of
-//! `gate_run_frames` consecutive gated frames (3 by default, 60 ms) is a
-//! change, not an outlier: the frame that completes it is let through and,
-//! for the innovation, the change is declared at once (P back to P0, as a
-//! detector alarm). A smaller shift, inside the gate, is found by the
-//! CUSUM as before. Three undetected errors in a row need a frame error
-//! rate of undetected frames near 10⁻³ for a chance of 10⁻⁹ per frame.
+//! `gate_run_frames` consecutive gated frames is a change, not an outlier:
+//! the frame that completes it is let through and, for the innovation, the
+//! change is declared at once (P back to P0, as a detector alarm). A
+//! smaller shift, inside the gate, is found by the CUSUM as before.
 
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 use shared::gate;
 
-use crate::model::Observation;
+use crate::observation::Observation;
 
-/// The gate's thresholds (`[estimator] gate_*`); 0 turns a test off.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The gate's thresholds: the `gate_*` keys of `[estimator]` (flattened
+/// into [`crate::ModelSettings`]); 0 turns a test off.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
 pub struct GateSettings {
-    /// Largest normalised innovation |z| (σ) of a frame taken. By default,
-    /// 6: a Gaussian innovation exceeds it once in 5·10⁸ frames, and on
-    /// board-sim's clean line no frame of the 45 000 of each paper
-    /// scenario did (the innovations' tails are heavier than Gaussian); a bit
-    /// error at bit 3 or above of the speed byte (32 rpm, 9 σ on the
-    /// paper's motor) or bit 5 of the duty byte (3 V) lies far beyond it.
+    /// σ, a frame whose normalised innovation |z| exceeds this is held out
+    /// of the estimate; 0 turns the test off.
+    #[serde(rename = "gate_innovation")]
     pub innovation: f64,
-    /// Largest speed step per frame period (rpm). By default, 40: the
-    /// paper's motor moves at most 12 rpm between frames under its PRBS.
+    /// rpm per frame, largest plausible speed step since the last accepted
+    /// frame; 0 turns it off.
+    #[serde(rename = "gate_rpm_step")]
     pub rpm_step: f64,
-    /// Largest duty step per frame period (0–1). By default, 0.2: the PRBS
-    /// switches the duty by 2 × 0.05 plus the speed loop's drift.
+    /// duty per frame, largest plausible duty step; 0 turns it off.
+    #[serde(rename = "gate_pwm_step")]
     pub pwm_step: f64,
-    /// Largest bridge-current step per frame period (A). By default, 1.5:
-    /// the paper's motor moves at most 0.67 A between frames.
+    /// A per frame, largest plausible bridge-current step; 0 turns it off.
+    #[serde(rename = "gate_ib_step")]
     pub ib_step: f64,
-    /// Consecutive gated frames that make a change rather than outliers.
-    /// By default, 3.
+    /// frames gated in a row that make a change of the motor, not outliers.
+    #[serde(rename = "gate_run_frames")]
     pub run_frames: u32,
 }
 
 impl Default for GateSettings {
     fn default() -> Self {
-        Self { innovation: 6.0, rpm_step: 40.0, pwm_step: 0.2, ib_step: 1.5, run_frames: 3 }
+        Self {
+            // A Gaussian innovation exceeds 6 σ once in 5·10⁸ frames, and on
+            // board-sim's clean line no frame of the 45 000 of each paper
+            // scenario did (the innovations' tails are heavier than
+            // Gaussian); a bit error at bit 3 or above of the speed byte
+            // (32 rpm, 9 σ on the paper's motor) or bit 5 of the duty byte
+            // (3 V) lies far beyond it.
+            innovation: 6.0,
+            // the paper's motor moves at most 12 rpm between frames under its PRBS
+            rpm_step: 40.0,
+            // the PRBS switches the duty by 2 × 0.05, plus the speed loop's drift
+            pwm_step: 0.2,
+            // the paper's motor moves at most 0.67 A between frames
+            ib_step: 1.5,
+            // 60 ms at 20 ms; three undetected errors in a row need an
+            // undetected-frame rate near 10⁻³ for a chance of 10⁻⁹ per frame
+            run_frames: 3,
+        }
     }
 }
 
@@ -72,13 +89,13 @@ impl GateSettings {
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(format!(
-                    "[estimator] {key} = {v}: give a number ≥ 0, e.g. {eg}; 0 turns the test off"
+                    "{key} = {v}: give a number ≥ 0, e.g. {eg}; 0 turns the test off"
                 ));
             }
         }
         if self.run_frames < 2 {
             return Err(format!(
-                "[estimator] gate_run_frames = {}: give at least 2 frames, e.g. 3 (one gated frame must be an outlier)",
+                "gate_run_frames = {}: give at least 2 frames, e.g. 3 (one gated frame must be an outlier)",
                 self.run_frames
             ));
         }

@@ -1,5 +1,7 @@
 //! The estimator: fixed-period recursive least squares of the motor's R and
-//! K_E (paper eq. 16–18, SPEC §3), one estimate per frame.
+//! K_E (paper eq. 16–18, SPEC §3), one estimate per frame. One process per
+//! instance, between acquisition and the classifier; it depends on the wire
+//! contract (`shared`) and the runtime (`runtime`) only.
 //!
 //! ```text
 //! acquisition ──Frame──▶ [ estimator ] ──Estimate──▶ classifier
@@ -8,20 +10,28 @@
 //!
 //! - [`Rls`]: RLS over `N` parameters on nalgebra static matrices, with
 //!   forgetting and guards (excitation, positive definite P, bounded trace,
-//!   reset), made from [`RlsSettings`] or [`RlsBuilder`].
+//!   reset), made from [`RlsSettings`].
 //! - [`MotorEstimator`]: the process model v̄ = R·ī + K_E·ω around an
-//!   `Rls<2>`; [`Frame`](shared::Frame) in, [`Estimate`](shared::Estimate)
-//!   out, with the [`EstimatorCounters`](shared::EstimatorCounters).
+//!   `Rls<2>`, with the thermal model, the load channel, the [`Gate`] and a
+//!   [`ChangeDetector`] per channel; an [`Observation`] (a
+//!   [`Frame`](shared::Frame)) in, an [`Estimate`](shared::Estimate) out,
+//!   with the [`EstimatorCounters`](shared::EstimatorCounters). Made from
+//!   [`Settings`]: [`RlsSettings`], [`ModelSettings`] (with
+//!   [`DetectorSettings`] and [`GateSettings`]), [`MotorSettings`] (with
+//!   [`ThermalSettings`]) and the frame period.
+//! - Configuration: `[estimator]` is an [`EstimatorConfig`] and `[motor]` a
+//!   [`MotorSettings`], both `runtime::config::Table`s that deserialise
+//!   straight into the settings structs above; [`resolve`] makes the
+//!   [`RunOptions`] of a run from the configuration and the command line
+//!   (the estimator's `main`, `fdi check` and the launcher call it).
 //! - [`Checkpoint`] / [`CheckpointWriter`]: θ̂ and P on disk, written
 //!   atomically, so a restart resumes.
-//! - [`run`]: the `estimator` process (a wait on the frame event with a
-//!   deadline per period) around a [`Session`], whose steps (frame,
-//!   deadline, tick, reset, shutdown) tests drive in-process;
-//!   [`replay_files`]: the same estimator over a CSV recording.
-//! - [`Gate`]: which frames may update the estimate (plausibility and the
-//!   innovation against the change detector's model), the guard against
-//!   corruptions the frame's checksum cannot see.
-//! - [`Config`]: the `[estimator]` and `[motor]` tables of the config file.
+//! - [`run`]: the `estimator` process (a `runtime::Process`, one
+//!   `runtime::wait::Wait` on the frame event with a deadline per period)
+//!   around a [`Session`], whose steps (frame, deadline, tick, reset,
+//!   shutdown) tests drive in-process; [`main`] is the binary's.
+//! - [`replay_files`]: the same estimator over a CSV recording
+//!   (`estimator replay`, [`replay_main`]).
 //!
 //! Log levels (tracing, to stderr): error = fatal or data lost, warn =
 //! degraded but running, info = lifecycle, debug = periodic stats. A
@@ -35,6 +45,7 @@ mod checkpoint;
 mod config;
 mod gate;
 mod model;
+mod observation;
 mod replay;
 mod rls;
 mod run;
@@ -46,16 +57,18 @@ pub use checkpoint::{
     Checkpoint, CheckpointError, CheckpointWriter, Identity, MODEL_ID, MODEL_ID_THERMAL,
     temporary_path, write_atomic,
 };
-pub use config::{Config, EstimatorConfig, MotorConfig, Timing};
+pub use config::{CHECKPOINT_FILE, EstimatorConfig, RunOptions, resolve};
 pub use gate::{Gate, GateSettings};
-pub use model::{ModelSettings, MotorEstimator, Observation, SettingsError};
-pub use replay::{INPUT_HEADER, OUTPUT_HEADER, ReplayError, ReplaySummary, replay, replay_files};
-pub use rls::{
-    Outcome, Rls, RlsBuilder, RlsCounters, RlsSettings, RlsSettingsError, RlsState, RlsStateError,
-    UpdateReport,
+pub use model::{ModelSettings, MotorEstimator, MotorSettings, Settings, SettingsError};
+pub use observation::Observation;
+pub use replay::{
+    INPUT_HEADER, OUTPUT_HEADER, ReplayError, ReplaySummary, replay, replay_files, replay_main,
 };
-pub use run::{RunError, RunOptions, RunSummary, resume_or_fresh, run};
+pub use rls::{
+    Outcome, Rls, RlsCounters, RlsSettings, RlsSettingsError, RlsState, RlsStateError, UpdateReport,
+};
+pub use run::{RunError, main, resume_or_fresh, run};
 pub use session::{
-    BATCH, Batch, FrameSource, Outputs, STATS_NS, Session, SessionSettings, THROTTLE_NS,
+    BATCH, Batch, FrameSource, Outputs, RunSummary, STATS_NS, Session, SessionSettings, THROTTLE_NS,
 };
 pub use thermal::{COPPER_ALPHA_PER_K, REFERENCE_C, ThermalModel, ThermalSettings, heating_factor};

@@ -22,14 +22,23 @@
 //! When a channel's detector fires, that channel's P is reset to P0 and
 //! its estimate re-converges from the frames after the change (in about a
 //! second), then goes on with the long memory (λ) and the paper's precision.
+//!
+//! A [`MotorEstimator`] is made from [`Settings`]: [`MotorSettings`] (the
+//! `[motor]` table), [`ModelSettings`] and [`RlsSettings`] (keys of
+//! `[estimator]`, deserialised straight from it) and the frame period.
+
+use std::time::Duration;
 
 use nalgebra::{Vector1, Vector2};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 use shared::{Estimate, EstimatorCounters, Frame, gate};
 
-use crate::change::{ChangeDetector, DetectorSettings};
+use crate::change::{ChangeDetector, DetectorSettings, check_threshold};
 use crate::checkpoint::Checkpoint;
 use crate::gate::{Gate, GateSettings, Verdict};
-use crate::rls::{Outcome, Rls, RlsSettings, RlsSettingsError, RlsStateError};
+use crate::observation::Observation;
+use crate::rls::{Outcome, Rls, RlsSettings, RlsSettingsError, RlsStateError, UpdateReport};
 use crate::thermal::{ThermalModel, ThermalSettings};
 
 /// Usable frames over which the winding's starting temperature is taken as
@@ -46,124 +55,161 @@ enum ThermalStart {
     Done,
 }
 
-/// Facts of the motor and the frame stream that the model needs.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ModelSettings {
-    /// Supply voltage V_supply (V): v̄ = pwm·V_supply. By default, 24.
+/// Facts of the motor not on the wire. Read by the estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
+pub struct MotorSettings {
+    /// V, supply voltage V_supply: v̄ = pwm·V_supply.
     pub v_supply: f64,
-    /// Frames with a duty below this are skipped and counted (ī = i_b/pwm is
-    /// meaningless near pwm = 0). By default, 0.05.
-    pub pwm_min: f64,
-    /// Frame period (s), for the thermal model's time step. By default, 0.02.
-    pub period_s: f64,
-    /// The winding's thermal model; `None` estimates the hot R directly
-    /// (and `r20_ohm`, `winding_c` are NaN). By default, on with
-    /// [`ThermalSettings::default`].
-    pub thermal: Option<ThermalSettings>,
-    /// Change detection on the electrical innovations. By default,
-    /// [`DetectorSettings::default`].
-    pub change: DetectorSettings,
-    /// Change detection on the motor current. By default,
-    /// [`DetectorSettings::default`].
-    pub load_change: DetectorSettings,
-    /// Memory of the mean current Ī (frames): λ = 1 − 1/this. By default,
-    /// 500 (10 s).
-    pub load_memory_frames: f64,
-    /// Which frames may update the estimate. By default,
-    /// [`GateSettings::default`].
-    pub gate: GateSettings,
-    /// The motor's K_E (V/rpm) that the normalised features refer to
-    /// (R̂ · K_E,nominal / K̂_E). By default, 0.0295 (board-sim's paper motor).
+    /// take the coil's heating out of R̂ with the winding's thermal model
+    /// (false: R̂ is the hot R, and r20_ohm, winding_c are NaN).
+    pub thermal_model: bool,
+    /// The winding's thermal constants (used with `thermal_model`).
+    #[serde(flatten)]
+    pub thermal: ThermalSettings,
+    /// V/rpm, the motor's K_E, which R̂ is normalised to against the
+    /// supply's error (R̂ · K_E,nominal / K̂_E).
     pub ke_nominal_v_per_rpm: f64,
 }
 
-impl Default for ModelSettings {
+impl Default for MotorSettings {
     fn default() -> Self {
+        // board-sim's paper motor
         Self {
             v_supply: 24.0,
-            pwm_min: 0.05,
-            period_s: shared::protocol::DEFAULT_PERIOD_S,
-            thermal: Some(ThermalSettings::default()),
-            change: DetectorSettings::default(),
-            load_change: DetectorSettings::default(),
-            load_memory_frames: 500.0,
-            gate: GateSettings::default(),
+            thermal_model: true,
+            thermal: ThermalSettings::default(),
             ke_nominal_v_per_rpm: 0.0295,
         }
     }
 }
 
-/// Why [`ModelSettings`] or [`RlsSettings`] cannot make a [`MotorEstimator`].
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum SettingsError {
-    /// A bad supply voltage.
-    #[error("[motor] v_supply = {0} V: it must be a positive number of volts, e.g. 24.0")]
-    VSupply(f64),
-    /// A bad pwm minimum.
-    #[error("[estimator] pwm_min = {0}: it must lie in [0, 1), e.g. 0.05")]
-    PwmMin(f64),
-    /// Bad RLS settings.
-    #[error("[estimator]: {0}")]
-    Rls(#[from] RlsSettingsError),
-    /// A period or interval of zero.
-    #[error("[estimator] {0} must be at least 1 ms")]
-    Duration(&'static str),
-    /// A realtime wish no machine can grant.
-    #[error("{0}")]
-    Realtime(String),
-    /// Another bad value; the text names the key.
-    #[error("{0}")]
-    Other(String),
-}
-
-impl ModelSettings {
-    /// Checks every value.
-    pub fn validate(&self) -> Result<(), SettingsError> {
+impl MotorSettings {
+    /// Why these facts cannot make a model, naming the key.
+    pub fn check(&self) -> Result<(), String> {
         if !(self.v_supply > 0.0 && self.v_supply.is_finite()) {
-            return Err(SettingsError::VSupply(self.v_supply));
+            return Err(format!(
+                "v_supply = {} V: it must be a positive number of volts, e.g. 24.0",
+                self.v_supply
+            ));
         }
-        if !(self.pwm_min >= 0.0 && self.pwm_min < 1.0) {
-            return Err(SettingsError::PwmMin(self.pwm_min));
+        if self.thermal_model {
+            self.thermal.check()?;
         }
-        if let Some(t) = &self.thermal {
-            t.check().map_err(SettingsError::Other)?;
-        }
-        self.change.check("change_").map_err(SettingsError::Other)?;
-        self.gate.check().map_err(SettingsError::Other)?;
-        self.load_change.check("load_change_").map_err(SettingsError::Other)?;
         if !(self.ke_nominal_v_per_rpm > 0.0 && self.ke_nominal_v_per_rpm.is_finite()) {
-            return Err(SettingsError::Other(format!(
-                "[motor] ke_nominal_v_per_rpm = {}: give the motor's back-EMF constant in V/rpm (> 0), e.g. 0.0295",
+            return Err(format!(
+                "ke_nominal_v_per_rpm = {}: give the motor's back-EMF constant in V/rpm (> 0), e.g. 0.0295",
                 self.ke_nominal_v_per_rpm
-            )));
-        }
-        if !(self.load_memory_frames >= 1.0 && self.load_memory_frames.is_finite()) {
-            return Err(SettingsError::Other(format!(
-                "[estimator] load_memory_frames = {}: give at least 1 frame, e.g. 500",
-                self.load_memory_frames
-            )));
+            ));
         }
         Ok(())
     }
 }
 
-/// One frame's worth of what the model needs (a [`Frame`] or a CSV row).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Observation {
-    /// Acquisition's sequence number.
-    pub seq: u64,
-    /// Bridge current i_b (A).
-    pub ib_a: f64,
-    /// PWM duty, 0–1.
-    pub pwm: f64,
-    /// Rotor speed (rpm).
-    pub rpm: f64,
+/// How the model takes frames: the keys of `[estimator]` besides the RLS's
+/// and the process's (flattened into [`crate::EstimatorConfig`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
+pub struct ModelSettings {
+    /// duty 0–1, smallest duty for a frame to be used (ī = i_b/pwm is
+    /// meaningless near pwm = 0; the others are skipped and counted).
+    pub pwm_min: f64,
+    /// Change detection on the electrical innovations (`change_*`).
+    #[serde(flatten)]
+    pub change: DetectorSettings,
+    /// σ, CUSUM threshold h on the motor current; 0 turns it off.
+    pub load_change_threshold: f64,
+    /// frames, memory of the mean motor current Ī: λ = 1 − 1/this.
+    pub load_memory_frames: f64,
+    /// Which frames may update the estimate (`gate_*`).
+    #[serde(flatten)]
+    pub gate: GateSettings,
 }
 
-impl From<&Frame> for Observation {
-    fn from(f: &Frame) -> Self {
-        Self { seq: f.seq, ib_a: f.ib_a, pwm: f.pwm, rpm: f.rpm }
+impl Default for ModelSettings {
+    fn default() -> Self {
+        let change = DetectorSettings::default();
+        Self {
+            pwm_min: 0.05,
+            // the same false-alarm rate as the electrical channel's
+            load_change_threshold: change.threshold,
+            change,
+            // 10 s at 20 ms
+            load_memory_frames: 500.0,
+            gate: GateSettings::default(),
+        }
     }
+}
+
+impl ModelSettings {
+    /// Why these settings cannot make a model, naming the key.
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.pwm_min >= 0.0 && self.pwm_min < 1.0) {
+            return Err(format!("pwm_min = {}: it must lie in [0, 1), e.g. 0.05", self.pwm_min));
+        }
+        self.change.check()?;
+        check_threshold("load_change_threshold", self.load_change_threshold)?;
+        if !(self.load_memory_frames >= 1.0 && self.load_memory_frames.is_finite()) {
+            return Err(format!(
+                "load_memory_frames = {}: give at least 1 frame, e.g. 500",
+                self.load_memory_frames
+            ));
+        }
+        self.gate.check()
+    }
+
+    /// The load channel's detector: the electrical one's, with its own threshold.
+    fn load_change(&self) -> DetectorSettings {
+        DetectorSettings { threshold: self.load_change_threshold, ..self.change }
+    }
+}
+
+/// Everything a [`MotorEstimator`] is made from, each part as its table
+/// gives it ([`crate::resolve`] reads them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// The recursion: `[estimator]`'s RLS keys.
+    pub rls: RlsSettings<2>,
+    /// How frames are taken: `[estimator]`'s model keys.
+    pub model: ModelSettings,
+    /// The motor: `[motor]`.
+    pub motor: MotorSettings,
+    /// The frame period (`[link] period_ms`), the thermal model's time step.
+    pub period: Duration,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            rls: RlsSettings::default(),
+            model: ModelSettings::default(),
+            motor: MotorSettings::default(),
+            period: Duration::from_millis(u64::from(shared::protocol::DEFAULT_PERIOD_MS)),
+        }
+    }
+}
+
+impl Settings {
+    /// Checks every value; the error names the table and the key.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        self.rls.validate()?;
+        self.model.check().map_err(SettingsError::Estimator)?;
+        self.motor.check().map_err(SettingsError::Motor)
+    }
+}
+
+/// Why [`Settings`] cannot make a [`MotorEstimator`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SettingsError {
+    /// A bad key of `[estimator]`; the text names it.
+    #[error("[estimator] {0}")]
+    Estimator(String),
+    /// A bad key of `[motor]`; the text names it.
+    #[error("[motor] {0}")]
+    Motor(String),
+    /// Bad RLS settings.
+    #[error("[estimator] {0}")]
+    Rls(#[from] RlsSettingsError),
 }
 
 /// R and K_E from the frame stream: [`Rls<2>`] plus the process model,
@@ -173,7 +219,7 @@ impl From<&Frame> for Observation {
 pub struct MotorEstimator {
     rls: Rls<2>,
     load: Rls<1>,
-    model: ModelSettings,
+    settings: Settings,
     thermal: Option<ThermalModel>,
     thermal_start: ThermalStart,
     electrical_change: ChangeDetector,
@@ -188,27 +234,33 @@ pub struct MotorEstimator {
 
 impl MotorEstimator {
     /// A fresh estimator at θ0, P0.
-    pub fn new(rls: RlsSettings<2>, model: ModelSettings) -> Result<Self, SettingsError> {
-        model.validate()?;
+    pub fn new(settings: Settings) -> Result<Self, SettingsError> {
+        settings.validate()?;
+        let (model, motor) = (&settings.model, &settings.motor);
         let load = RlsSettings::<1> {
             forgetting_factor: 1.0 - 1.0 / model.load_memory_frames,
             p0_diag: Vector1::new(100.0),
             ..RlsSettings::unguarded()
         };
         Ok(Self {
-            rls: Rls::new(rls)?,
+            rls: Rls::new(settings.rls)?,
             load: Rls::new(load)?,
-            thermal: model.thermal.map(ThermalModel::new),
+            thermal: motor.thermal_model.then(|| ThermalModel::new(motor.thermal)),
             thermal_start: ThermalStart::Starting { i2_sum: 0.0, n: 0 },
             electrical_change: ChangeDetector::new(model.change),
-            load_change: ChangeDetector::new(model.load_change),
+            load_change: ChangeDetector::new(model.load_change()),
             gate: Gate::new(model.gate),
             last_ibar: 0.0,
-            model,
+            settings,
             counters: EstimatorCounters::default(),
             next_seq: None,
             generation: 0,
         })
+    }
+
+    /// The settings it was made from.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
     }
 
     /// R_coil(T̂): the coil's resistance at the winding's temperature (0
@@ -221,6 +273,7 @@ impl MotorEstimator {
     /// (the coil's own heat, ī² R_coil(T̂)).
     fn step_thermal(&mut self, ibar: f64, frames: u64) {
         let coil = self.coil_hot();
+        let dt_s = self.settings.period.as_secs_f64() * frames as f64;
         let Some(t) = self.thermal.as_mut() else { return };
         match &mut self.thermal_start {
             ThermalStart::Starting { i2_sum, n } => {
@@ -231,8 +284,30 @@ impl MotorEstimator {
                     self.thermal_start = ThermalStart::Done;
                 }
             }
-            ThermalStart::Done => t.step(ibar * ibar, coil, self.model.period_s * frames as f64),
+            ThermalStart::Done => t.step(ibar * ibar, coil, dt_s),
         }
+    }
+
+    /// Counts the frames lost before `seq`; returns the periods since the
+    /// last frame (1 without a gap).
+    fn track_sequence(&mut self, seq: u64) -> u64 {
+        let mut periods = 1;
+        match self.next_seq {
+            Some(next) if seq > next => {
+                self.counters.lost_frames = self.counters.lost_frames.saturating_add(seq - next);
+                periods += (seq - next).min(1_000_000);
+            }
+            Some(next) if seq < next => {
+                tracing::info!(
+                    from = next - 1,
+                    to = seq,
+                    "frame sequence went back (acquisition restarted?); counting gaps from here"
+                );
+            }
+            _ => {}
+        }
+        self.next_seq = Some(seq.saturating_add(1));
+        periods
     }
 
     /// Processes one frame: counts it, updates θ̂ and Ī if it is usable,
@@ -242,105 +317,18 @@ impl MotorEstimator {
     pub fn step(&mut self, obs: Observation) -> Estimate {
         self.counters.frames += 1;
         self.generation += 1;
-        let mut periods = 1;
-        match self.next_seq {
-            Some(next) if obs.seq > next => {
-                self.counters.lost_frames =
-                    self.counters.lost_frames.saturating_add(obs.seq - next);
-                periods += (obs.seq - next).min(1_000_000);
-            }
-            Some(next) if obs.seq < next => {
-                tracing::info!(
-                    from = next - 1,
-                    to = obs.seq,
-                    "frame sequence went back (acquisition restarted?); counting gaps from here"
-                );
-            }
-            _ => {}
-        }
-        self.next_seq = Some(obs.seq.saturating_add(1));
-
+        let periods = self.track_sequence(obs.seq);
         let mut estimate = Estimate { seq: obs.seq, ..Estimate::default() };
-        if obs.pwm.is_nan() || obs.pwm < self.model.pwm_min || obs.pwm <= 0.0 {
+        if obs.pwm.is_nan() || obs.pwm < self.settings.model.pwm_min || obs.pwm <= 0.0 {
             self.counters.skipped_low_pwm += 1;
             estimate.excitation = self.rls.excitation();
             // not driven: no current, the winding cools
             if self.thermal_start == ThermalStart::Done {
                 self.step_thermal(0.0, periods);
             }
-        } else {
-            let ibar = obs.ib_a / obs.pwm;
-            let phi = Vector2::new(ibar, obs.rpm);
-            let y = obs.pwm * self.model.v_supply - self.coil_hot() * ibar;
-            // The gate (crate::gate): plausibility against the frames
-            // before, then the innovation against the electrical
-            // detector's model of it.
-            let (e, info) = self.rls.innovation(&phi, y);
-            // A current at the sensor's floor is censored (see below): the
-            // detector's model does not cover it, and it is not tested.
-            let verdict = match self.gate.plausibility(&obs) {
-                Verdict::Pass if obs.ib_a > 0.0 => {
-                    self.gate.innovation(self.electrical_change.standardised(e, info))
-                }
-                other => other,
-            };
-            if let Verdict::Hold(reason) = verdict {
-                match reason {
-                    gate::IMPLAUSIBLE => self.counters.gated_implausible += 1,
-                    _ => self.counters.gated_innovation += 1,
-                }
-                estimate.gate = reason;
-                estimate.prediction_error_v = e;
-                estimate.excitation = self.rls.excitation();
-                // the winding heats on with the current of the last frame taken
-                self.step_thermal(self.last_ibar, periods);
-                self.fill(&mut estimate);
-                return estimate;
-            }
-            self.gate.accept(&obs);
-            self.last_ibar = ibar;
-            if verdict == Verdict::Change(gate::INNOVATION) {
-                // frames beyond the gate for run_frames in a row: the motor
-                // changed; the estimate starts over from this frame on
-                self.rls.reset_covariance();
-                self.electrical_change.declare_change();
-                self.counters.changes_detected += 1;
-            }
-            let report = self.rls.update(&phi, y);
-            estimate.prediction_error_v = report.prediction_error;
-            estimate.excitation = report.excitation;
-            estimate.updated = u8::from(report.outcome == Outcome::Updated);
-            if report.outcome == Outcome::RejectedNonFinite {
-                tracing::warn!(seq = obs.seq, "frame with a non-finite value not used");
-            } else {
-                // The electrical test looks at the innovation along the
-                // current's swing about its mean, e·(ī − Ī)/σ_ī: an R change
-                // shifts e by ΔR·ī, so this keeps its signature ΔR·(ī − Ī)
-                // and drops what moves all of v̄ alike (the supply's wander,
-                // K_E). A bridge current at the sensor's floor (it reads no
-                // negative current) is censored: no evidence either way.
-                let i_sd = self.load_change.innovations().variance().sqrt();
-                if report.outcome == Outcome::Updated && obs.ib_a > 0.0 && i_sd > 0.0 {
-                    let swing = (ibar - self.load.theta()[0]) / i_sd;
-                    let change = &mut self.electrical_change;
-                    if change.observe(report.prediction_error, report.information, swing).alarm {
-                        self.rls.reset_covariance();
-                        self.counters.changes_detected += 1;
-                    }
-                }
-                let load = self.load.update(&Vector1::new(1.0), ibar);
-                if load.outcome == Outcome::Updated
-                    && self.load_change.observe(load.prediction_error, load.information, 1.0).alarm
-                {
-                    // a new operating point: the electrical estimate starts
-                    // over too, so that it does not mix the two (the frames'
-                    // small biases differ between them)
-                    self.load.reset_covariance();
-                    self.rls.reset_covariance();
-                    self.counters.load_changes_detected += 1;
-                }
-                self.step_thermal(ibar, periods);
-            }
+        } else if !self.step_driven(&obs, periods, &mut estimate) {
+            self.fill(&mut estimate);
+            return estimate;
         }
         let rls = self.rls.counters();
         self.counters.updates = rls.updates;
@@ -349,6 +337,88 @@ impl MotorEstimator {
         self.counters.trace_clamps = rls.trace_clamps;
         self.fill(&mut estimate);
         estimate
+    }
+
+    /// A driven frame: the gate, then the update of both channels and their
+    /// change tests. False when the gate held the frame out.
+    fn step_driven(&mut self, obs: &Observation, periods: u64, estimate: &mut Estimate) -> bool {
+        let ibar = obs.ib_a / obs.pwm;
+        let phi = Vector2::new(ibar, obs.rpm);
+        let y = obs.pwm * self.settings.motor.v_supply - self.coil_hot() * ibar;
+        // The gate (crate::gate): plausibility against the frames before,
+        // then the innovation against the electrical detector's model of it.
+        let (e, info) = self.rls.innovation(&phi, y);
+        // A current at the sensor's floor is censored (see below): the
+        // detector's model does not cover it, and it is not tested.
+        let verdict = match self.gate.plausibility(obs) {
+            Verdict::Pass if obs.ib_a > 0.0 => {
+                self.gate.innovation(self.electrical_change.standardised(e, info))
+            }
+            other => other,
+        };
+        if let Verdict::Hold(reason) = verdict {
+            match reason {
+                gate::IMPLAUSIBLE => self.counters.gated_implausible += 1,
+                _ => self.counters.gated_innovation += 1,
+            }
+            estimate.gate = reason;
+            estimate.prediction_error_v = e;
+            estimate.excitation = self.rls.excitation();
+            // the winding heats on with the current of the last frame taken
+            self.step_thermal(self.last_ibar, periods);
+            return false;
+        }
+        self.gate.accept(obs);
+        self.last_ibar = ibar;
+        if verdict == Verdict::Change(gate::INNOVATION) {
+            // frames beyond the gate for run_frames in a row: the motor
+            // changed; the estimate starts over from this frame on
+            self.rls.reset_covariance();
+            self.electrical_change.declare_change();
+            self.counters.changes_detected += 1;
+        }
+        let report = self.rls.update(&phi, y);
+        estimate.prediction_error_v = report.prediction_error;
+        estimate.excitation = report.excitation;
+        estimate.updated = u8::from(report.outcome == Outcome::Updated);
+        if report.outcome == Outcome::RejectedNonFinite {
+            tracing::warn!(seq = obs.seq, "frame with a non-finite value not used");
+        } else {
+            self.test_and_learn(obs, ibar, &report);
+            self.step_thermal(ibar, periods);
+        }
+        true
+    }
+
+    /// The change tests of a frame taken (`report`: its electrical update),
+    /// and the load channel's update.
+    fn test_and_learn(&mut self, obs: &Observation, ibar: f64, report: &UpdateReport) {
+        // The electrical test looks at the innovation along the current's
+        // swing about its mean, e·(ī − Ī)/σ_ī: an R change shifts e by ΔR·ī,
+        // so this keeps its signature ΔR·(ī − Ī) and drops what moves all
+        // of v̄ alike (the supply's wander, K_E). A bridge current at the
+        // sensor's floor (it reads no negative current) is censored: no
+        // evidence either way.
+        let i_sd = self.load_change.innovations().variance().sqrt();
+        if report.outcome == Outcome::Updated && obs.ib_a > 0.0 && i_sd > 0.0 {
+            let swing = (ibar - self.load.theta()[0]) / i_sd;
+            let change = &mut self.electrical_change;
+            if change.observe(report.prediction_error, report.information, swing).alarm {
+                self.rls.reset_covariance();
+                self.counters.changes_detected += 1;
+            }
+        }
+        let load = self.load.update(&Vector1::new(1.0), ibar);
+        if load.outcome == Outcome::Updated
+            && self.load_change.observe(load.prediction_error, load.information, 1.0).alarm
+        {
+            // a new operating point: the electrical estimate starts over
+            // too, so that it does not mix the two (the frames' small
+            // biases differ between them)
+            self.load.reset_covariance();
+            self.rls.reset_covariance();
+            self.counters.load_changes_detected += 1;
+        }
     }
 
     /// [`MotorEstimator::step`] on a frame, with the frame's stamps copied.
@@ -374,7 +444,7 @@ impl MotorEstimator {
         // the supply's error scales R̂ and K̂_E alike: R̂ · K_E,nominal / K̂_E,
         // its variance to first order in both
         let ke = theta[1];
-        let norm = self.model.ke_nominal_v_per_rpm / ke;
+        let norm = self.settings.motor.ke_nominal_v_per_rpm / ke;
         e.r_norm_ohm = e.motor.r_ohm * norm;
         e.r_norm_var =
             norm * norm * (e.r_var + e.motor.r_ohm * e.motor.r_ohm * e.ke_var / (ke * ke));
@@ -481,9 +551,12 @@ mod tests {
 
     /// The paper's recursion alone: synthetic frames have no heating.
     fn sut() -> MotorEstimator {
-        let model =
-            ModelSettings { thermal: None, gate: GateSettings::OFF, ..ModelSettings::default() };
-        MotorEstimator::new(RlsSettings::default(), model).unwrap()
+        let model = ModelSettings { gate: GateSettings::OFF, ..ModelSettings::default() };
+        MotorEstimator::new(Settings { model, motor: no_heating(), ..Settings::default() }).unwrap()
+    }
+
+    fn no_heating() -> MotorSettings {
+        MotorSettings { thermal_model: false, ..MotorSettings::default() }
     }
 
     /// With the gate: frames of R = 2.2 Ω, K_E = 0.04 V/rpm and 0.1 V of
@@ -491,8 +564,8 @@ mod tests {
     fn gated_run(frames: u64) -> (MotorEstimator, impl FnMut(u64, f64) -> Observation) {
         use rand::SeedableRng;
         use rand_distr::{Distribution, Normal};
-        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
-        let mut sut = MotorEstimator::new(RlsSettings::default(), model).unwrap();
+        let mut sut =
+            MotorEstimator::new(Settings { motor: no_heating(), ..Settings::default() }).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let noise = Normal::new(0.0, 0.1).unwrap();
         let mut frame = move |k: u64, r: f64| {
@@ -626,9 +699,20 @@ mod tests {
 
     #[test]
     fn rejects_bad_model_settings() {
-        let bad = ModelSettings { v_supply: 0.0, ..Default::default() };
-        assert!(MotorEstimator::new(RlsSettings::default(), bad).is_err());
-        let bad = ModelSettings { pwm_min: 1.0, ..Default::default() };
-        assert!(MotorEstimator::new(RlsSettings::default(), bad).is_err());
+        let motor = MotorSettings { v_supply: 0.0, ..Default::default() };
+        let e = MotorEstimator::new(Settings { motor, ..Settings::default() }).unwrap_err();
+        assert!(e.to_string().starts_with("[motor] v_supply = 0 V"), "{e}");
+        let model = ModelSettings { pwm_min: 1.0, ..Default::default() };
+        let e = MotorEstimator::new(Settings { model, ..Settings::default() }).unwrap_err();
+        assert!(e.to_string().starts_with("[estimator] pwm_min = 1"), "{e}");
+        let model = ModelSettings { load_change_threshold: -1.0, ..Default::default() };
+        let e = MotorEstimator::new(Settings { model, ..Settings::default() }).unwrap_err();
+        assert!(e.to_string().starts_with("[estimator] load_change_threshold = -1"), "{e}");
+        // the thermal constants matter only with the thermal model
+        let thermal = ThermalSettings { tau_s: 0.0, ..Default::default() };
+        let motor = MotorSettings { thermal, ..no_heating() };
+        MotorEstimator::new(Settings { motor, ..Settings::default() }).unwrap();
+        let motor = MotorSettings { thermal, ..Default::default() };
+        assert!(MotorEstimator::new(Settings { motor, ..Settings::default() }).is_err());
     }
 }

@@ -11,10 +11,13 @@
 use std::fs::File;
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
-use shared::EstimatorCounters;
+use runtime::args::EstimatorArgs;
+use shared::{Estimate, EstimatorCounters};
 
-use crate::model::{MotorEstimator, Observation};
+use crate::model::MotorEstimator;
+use crate::observation::Observation;
 
 /// The header acquisition writes.
 pub const INPUT_HEADER: &str = shared::messages::FRAMES_CSV_HEADER;
@@ -171,6 +174,118 @@ impl<R: Read> Rows<'_, R> {
     }
 }
 
+/// Where the [`REQUIRED`] columns are, from the header.
+struct Columns {
+    /// Column of each of [`REQUIRED`].
+    index: [usize; 4],
+    /// Fields in the header.
+    width: usize,
+}
+
+impl Columns {
+    fn of(header: &csv::ByteRecord, path: &Path) -> Result<Self, ReplayError> {
+        let mut index = [0usize; 4];
+        for (slot, name) in index.iter_mut().zip(REQUIRED) {
+            *slot = header
+                .iter()
+                .position(|h| h.trim_ascii() == name.as_bytes())
+                .ok_or(ReplayError::MissingColumn { path: path.to_owned(), column: name })?;
+        }
+        Ok(Self { index, width: header.len() })
+    }
+
+    /// The observation in `record`, line `line` of `path`.
+    fn observation(
+        &self,
+        record: &csv::ByteRecord,
+        line: u64,
+        path: &Path,
+    ) -> Result<Observation, ReplayError> {
+        let index = &self.index;
+        let count = record.len();
+        if let Some((k, &col)) =
+            index.iter().enumerate().filter(|(_, c)| **c >= count).min_by_key(|(_, c)| **c)
+        {
+            return Err(ReplayError::MissingField {
+                path: path.to_owned(),
+                line,
+                column: col + 1,
+                name: REQUIRED[k],
+                found: count,
+                expected: self.width,
+            });
+        }
+        let field = |k: usize| &record[index[k]];
+        let bad = |k: usize, what: &'static str| ReplayError::BadNumber {
+            path: path.to_owned(),
+            line,
+            column: index[k] + 1,
+            name: REQUIRED[k],
+            text: String::from_utf8_lossy(field(k)).into_owned(),
+            what,
+        };
+        let text = |k: usize| std::str::from_utf8(field(k).trim_ascii()).ok();
+        let seq = text(0)
+            .and_then(|s| s.parse::<u64>().ok())
+            .ok_or_else(|| bad(0, "a sequence number"))?;
+        let value = |k: usize| -> Result<f64, ReplayError> {
+            text(k)
+                .and_then(|s| s.parse::<f64>().ok())
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| bad(k, "a finite number"))
+        };
+        Ok(Observation { seq, ib_a: value(1)?, pwm: value(2)?, rpm: value(3)? })
+    }
+}
+
+/// Number formatters: ryu / itoa give the shortest round-trip text, several
+/// times faster than `{}`.
+#[derive(Default)]
+struct Numbers {
+    floats: ryu::Buffer,
+    ints: itoa::Buffer,
+}
+
+impl Numbers {
+    /// `e` as a row of [`OUTPUT_HEADER`], into `row`.
+    fn row(&mut self, row: &mut csv::ByteRecord, e: &Estimate) {
+        row.clear();
+        row.push_field(self.ints.format(e.seq).as_bytes());
+        for v in [
+            e.motor.r_ohm,
+            e.motor.ke_v_per_rpm,
+            e.p_diag[0],
+            e.p_diag[1],
+            e.prediction_error_v,
+            e.excitation,
+        ] {
+            row.push_field(self.floats.format(v).as_bytes());
+        }
+        row.push_field(if e.updated != 0 { b"1" } else { b"0" });
+        for v in [
+            e.r20_ohm,
+            e.motor.r20_norm_ohm,
+            e.motor.i_mean_a,
+            e.motor.winding_c,
+            e.r_var,
+            e.r20_var,
+            e.r20_norm_var,
+            e.ke_var,
+            e.i_mean_var,
+        ] {
+            row.push_field(self.floats.format(v).as_bytes());
+        }
+        // none before the first change
+        match e.motor.since_change {
+            u64::MAX => row.push_field(b""),
+            n => row.push_field(self.ints.format(n).as_bytes()),
+        }
+        let changes = e.counters.changes_detected + e.counters.load_changes_detected;
+        row.push_field(self.ints.format(changes).as_bytes());
+        row.push_field(self.ints.format(e.gate).as_bytes());
+    }
+}
+
 /// Replays CSV from `input` into `output`; the paths only name them in errors.
 pub fn replay<R: Read, W: Write>(
     input: R,
@@ -197,15 +312,7 @@ pub fn replay<R: Read, W: Write>(
     if !rows.next(&mut record)? {
         return Err(ReplayError::Empty { path: input_path.to_owned() });
     }
-    let mut index = [0usize; 4];
-    for (slot, name) in index.iter_mut().zip(REQUIRED) {
-        *slot = record
-            .iter()
-            .position(|h| h.trim_ascii() == name.as_bytes())
-            .ok_or(ReplayError::MissingColumn { path: input_path.to_owned(), column: name })?;
-    }
-    let width = record.len();
-    let last_needed = *index.iter().max().unwrap_or(&0);
+    let columns = Columns::of(&record, input_path)?;
 
     // numbers (ryu, itoa) never need quotes
     let mut out = csv::WriterBuilder::new()
@@ -214,85 +321,11 @@ pub fn replay<R: Read, W: Write>(
         .from_writer(output);
     out.write_record(OUTPUT_HEADER.split(',')).map_err(write_err)?;
     let mut row = csv::ByteRecord::with_capacity(320, 19);
-    let mut floats = ryu::Buffer::new();
-    let mut ints = itoa::Buffer::new();
+    let mut numbers = Numbers::default();
     let mut rows_done = 0u64;
     while rows.next(&mut record)? {
-        let line = rows.line;
-        let count = record.len();
-        if count <= last_needed {
-            let (k, &col) = index
-                .iter()
-                .enumerate()
-                .filter(|(_, c)| **c >= count)
-                .min_by_key(|(_, c)| **c)
-                .unwrap_or((0, &0));
-            return Err(ReplayError::MissingField {
-                path: input_path.to_owned(),
-                line,
-                column: col + 1,
-                name: REQUIRED[k],
-                found: count,
-                expected: width,
-            });
-        }
-        let field = |k: usize| &record[index[k]];
-        let bad = |k: usize, what: &'static str| ReplayError::BadNumber {
-            path: input_path.to_owned(),
-            line,
-            column: index[k] + 1,
-            name: REQUIRED[k],
-            text: String::from_utf8_lossy(field(k)).into_owned(),
-            what,
-        };
-        let text = |k: usize| std::str::from_utf8(field(k).trim_ascii()).ok();
-        let seq = text(0)
-            .and_then(|s| s.parse::<u64>().ok())
-            .ok_or_else(|| bad(0, "a sequence number"))?;
-        let value = |k: usize| -> Result<f64, ReplayError> {
-            text(k)
-                .and_then(|s| s.parse::<f64>().ok())
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| bad(k, "a finite number"))
-        };
-        let obs = Observation { seq, ib_a: value(1)?, pwm: value(2)?, rpm: value(3)? };
-        let e = estimator.step(obs);
-
-        // ryu / itoa: shortest round-trip text, several times faster than `{}`
-        row.clear();
-        row.push_field(ints.format(e.seq).as_bytes());
-        for v in [
-            e.motor.r_ohm,
-            e.motor.ke_v_per_rpm,
-            e.p_diag[0],
-            e.p_diag[1],
-            e.prediction_error_v,
-            e.excitation,
-        ] {
-            row.push_field(floats.format(v).as_bytes());
-        }
-        row.push_field(if e.updated != 0 { b"1" } else { b"0" });
-        for v in [
-            e.r20_ohm,
-            e.motor.r20_norm_ohm,
-            e.motor.i_mean_a,
-            e.motor.winding_c,
-            e.r_var,
-            e.r20_var,
-            e.r20_norm_var,
-            e.ke_var,
-            e.i_mean_var,
-        ] {
-            row.push_field(floats.format(v).as_bytes());
-        }
-        // none before the first change
-        match e.motor.since_change {
-            u64::MAX => row.push_field(b""),
-            n => row.push_field(ints.format(n).as_bytes()),
-        }
-        let changes = e.counters.changes_detected + e.counters.load_changes_detected;
-        row.push_field(ints.format(changes).as_bytes());
-        row.push_field(ints.format(e.gate).as_bytes());
+        let e = estimator.step(columns.observation(&record, rows.line, input_path)?);
+        numbers.row(&mut row, &e);
         out.write_byte_record(&row).map_err(write_err)?;
         rows_done += 1;
     }
@@ -300,15 +333,41 @@ pub fn replay<R: Read, W: Write>(
     Ok(ReplaySummary { rows: rows_done, counters: *estimator.counters() })
 }
 
+/// `estimator replay`: the estimator of `args`'s configuration (as
+/// [`crate::resolve`] makes it for a live run) over `input` into `output`,
+/// with one line of what it did.
+pub fn replay_main(args: &EstimatorArgs, input: &Path, output: &Path) -> anyhow::Result<()> {
+    let file = runtime::config::load_for(&args.common.instance, args.common.config.as_deref())?;
+    // A replay keeps no state: the state directory is only joined to.
+    let opts = crate::config::resolve(&file, args, &std::env::temp_dir())?;
+    let mut est = MotorEstimator::new(opts.settings)?;
+    let start = Instant::now();
+    let summary = replay_files(input, output, &mut est)?;
+    let secs = start.elapsed().as_secs_f64();
+    let c = summary.counters;
+    tracing::info!(
+        rows = summary.rows,
+        updates = c.updates,
+        skipped_low_pwm = c.skipped_low_pwm,
+        skipped_low_excitation = c.skipped_low_excitation,
+        lost_frames = c.lost_frames,
+        covariance_resets = c.covariance_resets,
+        trace_clamps = c.trace_clamps,
+        seconds = secs,
+        frames_per_s = summary.rows as f64 / secs.max(1e-9),
+        "replay done"
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::ModelSettings;
-    use crate::rls::RlsSettings;
+    use crate::model::{MotorSettings, Settings};
 
     fn run(input: &str) -> Result<(ReplaySummary, String), ReplayError> {
-        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
-        let mut est = MotorEstimator::new(RlsSettings::default(), model).unwrap();
+        let motor = MotorSettings { thermal_model: false, ..MotorSettings::default() };
+        let mut est = MotorEstimator::new(Settings { motor, ..Settings::default() }).unwrap();
         let mut out = Vec::new();
         let s = replay(
             input.as_bytes(),
@@ -436,8 +495,8 @@ mod tests {
             }
         }
         let head = format!("{INPUT_HEADER}\n0,0,0,0,0.5,0.5,200\n").into_bytes();
-        let model = ModelSettings { thermal: None, ..ModelSettings::default() };
-        let mut est = MotorEstimator::new(RlsSettings::default(), model).unwrap();
+        let motor = MotorSettings { thermal_model: false, ..MotorSettings::default() };
+        let mut est = MotorEstimator::new(Settings { motor, ..Settings::default() }).unwrap();
         let e =
             replay(Broken(Some(head)), Path::new("in.csv"), io::sink(), Path::new("o"), &mut est)
                 .unwrap_err()

@@ -3,14 +3,16 @@
 //!
 //! [`Rls`] estimates θ in y = φᵀθ + e over `N` parameters on nalgebra's
 //! statically sized matrices; [`Rls::update`] allocates nothing. It is built
-//! from [`RlsSettings`] (or [`RlsBuilder`]), whose every default is stated on
-//! its setter.
+//! from [`RlsSettings`], the RLS keys of `[estimator]`, whose `Default` holds
+//! every default.
 //!
 //! The guards are described on [`Rls`].
 
 use core::fmt;
 
 use nalgebra::{Cholesky, SMatrix, SVector};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
 /// Why settings cannot make an [`Rls`].
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -54,49 +56,90 @@ pub enum RlsSettingsError {
     MaxTrace(f64),
 }
 
-/// Everything an [`Rls`] is made from. `Default` gives the documented
-/// defaults for the paper's problem (N = 2, θ = [R Ω, K_E V/rpm]); for other
-/// N, the defaults are the same per entry.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Everything an [`Rls`] is made from: the RLS keys of `[estimator]`
+/// (flattened into [`crate::EstimatorConfig`]). `Default` gives the
+/// defaults for the paper's problem (N = 2, θ = [R Ω, K_E V/rpm]); for
+/// other N, the same per entry.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+// The bound: serde's derive would ask `Self: Default` in words it cannot
+// write for a const generic; the impl below holds for every N.
+#[serde(default, bound(deserialize = ""))]
 pub struct RlsSettings<const N: usize> {
-    /// Forgetting factor λ ∈ (0, 1]. By default, 0.9999.
+    /// λ, in (0, 1]: the forgetting factor, a memory of 1/(1 − λ) frames.
     pub forgetting_factor: f64,
-    /// Diagonal of the initial covariance P0. By default, 100 for the first
-    /// entry and 0.01 for the others (for the motor: σ_R = 10 Ω,
-    /// σ_KE = 0.1 V/rpm, far wider than any real motor).
+    /// [Ω², (V/rpm)²], diagonal of the initial covariance P0 (the default is
+    /// far wider than any real motor's spread).
+    #[serde(deserialize_with = "numbers")]
+    #[schemars(with = "Vec<f64>")]
     pub p0_diag: SVector<f64, N>,
-    /// Initial estimate θ0. By default, all zeros.
+    /// [Ω, V/rpm], initial estimate θ0 = [R, K_E].
+    #[serde(deserialize_with = "numbers")]
+    #[schemars(with = "Vec<f64>")]
     pub theta0: SVector<f64, N>,
-    /// Excitation (det of the normalised windowed information matrix,
-    /// 0–1) below which no update is made. By default, 1e-6: only regressors
-    /// that stay in one direction to a part in a thousand trip it. 0 turns
+    /// 0–1, excitation (det of the normalised windowed information matrix,
+    /// 1 − ρ² for two parameters) below which no update is made; 0 turns
     /// the guard off.
     pub min_excitation: f64,
-    /// Length of the excitation window in samples, 1/(1 − μ). By default,
-    /// 500 (10 s at 20 ms).
+    /// frames, length of the excitation window, 1/(1 − μ).
     pub excitation_window: f64,
-    /// Floor on φᵀPφ below which no update is made. By default, 1e-9 (the
-    /// steady state is about N·(1 − λ) = 2e-4 at the default λ). 0 turns
-    /// the guard off.
+    /// floor on φᵀPφ below which no update is made (its steady state is
+    /// about N·(1 − λ)); 0 turns the guard off.
     pub min_information: f64,
-    /// Bound on trace(P). By default, `None`: 10 × trace(P0).
-    /// `Some(f64::INFINITY)` turns the clamp off.
+    /// bound on trace(P); not set: 10 × trace(P0); inf turns the clamp off.
+    #[schemars(example = 1000.1)]
     pub max_trace: Option<f64>,
+}
+
+/// An `SVector<f64, N>` from a TOML array of N numbers (nalgebra's own
+/// would say "expected a matrix array" of a wrong length).
+fn numbers<'de, D: serde::Deserializer<'de>, const N: usize>(
+    d: D,
+) -> Result<SVector<f64, N>, D::Error> {
+    struct Numbers<const N: usize>;
+    impl<'de, const N: usize> serde::de::Visitor<'de> for Numbers<N> {
+        type Value = SVector<f64, N>;
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "an array of {N} numbers")
+        }
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(
+            self,
+            mut seq: A,
+        ) -> Result<Self::Value, A::Error> {
+            let mut v = SVector::<f64, N>::zeros();
+            for i in 0..N {
+                v[i] = seq
+                    .next_element()?
+                    .ok_or_else(|| serde::de::Error::invalid_length(i, &self))?;
+            }
+            if seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                return Err(serde::de::Error::invalid_length(N + 1, &self));
+            }
+            Ok(v)
+        }
+    }
+    d.deserialize_seq(Numbers::<N>)
 }
 
 impl<const N: usize> Default for RlsSettings<N> {
     fn default() -> Self {
+        // for the motor: σ_R = 10 Ω, σ_KE = 0.1 V/rpm, far wider than any real one
         let mut p0_diag = SVector::<f64, N>::repeat(0.01);
         if N > 0 {
             p0_diag[0] = 100.0;
         }
         Self {
+            // a memory of 10 000 frames (200 s at 20 ms)
             forgetting_factor: 0.9999,
             p0_diag,
             theta0: SVector::zeros(),
+            // only regressors that stay in one direction to a part in a
+            // thousand trip it
             min_excitation: 1e-6,
+            // 10 s at 20 ms
             excitation_window: 500.0,
+            // far below the steady state, N·(1 − λ) = 2e-4 at the default λ
             min_information: 1e-9,
+            // 10 × trace(P0)
             max_trace: None,
         }
     }
@@ -152,66 +195,6 @@ impl<const N: usize> RlsSettings<N> {
     /// The trace bound in force: [`RlsSettings::max_trace`] or its default.
     pub fn trace_bound(&self) -> f64 {
         self.max_trace.unwrap_or(10.0 * self.p0_diag.sum())
-    }
-}
-
-/// Builds an [`Rls`] setting by setting; see [`RlsSettings`] for the meaning.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct RlsBuilder<const N: usize> {
-    settings: RlsSettings<N>,
-}
-
-impl<const N: usize> RlsBuilder<N> {
-    /// A builder with every default.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Forgetting factor λ ∈ (0, 1]. By default, 0.9999.
-    pub fn forgetting_factor(mut self, lambda: f64) -> Self {
-        self.settings.forgetting_factor = lambda;
-        self
-    }
-
-    /// Diagonal of P0. By default, [100, 0.01, …].
-    pub fn initial_covariance(mut self, p0_diag: SVector<f64, N>) -> Self {
-        self.settings.p0_diag = p0_diag;
-        self
-    }
-
-    /// Initial estimate θ0. By default, zeros.
-    pub fn initial_estimate(mut self, theta0: SVector<f64, N>) -> Self {
-        self.settings.theta0 = theta0;
-        self
-    }
-
-    /// Excitation below which updates are withheld. By default, 1e-6.
-    pub fn min_excitation(mut self, min: f64) -> Self {
-        self.settings.min_excitation = min;
-        self
-    }
-
-    /// Excitation window in samples. By default, 500.
-    pub fn excitation_window(mut self, samples: f64) -> Self {
-        self.settings.excitation_window = samples;
-        self
-    }
-
-    /// Floor on φᵀPφ. By default, 1e-9.
-    pub fn min_information(mut self, min: f64) -> Self {
-        self.settings.min_information = min;
-        self
-    }
-
-    /// Bound on trace(P). By default, 10 × trace(P0).
-    pub fn max_trace(mut self, max: f64) -> Self {
-        self.settings.max_trace = Some(max);
-        self
-    }
-
-    /// Checks the settings and makes the estimator.
-    pub fn build(self) -> Result<Rls<N>, RlsSettingsError> {
-        Rls::new(self.settings)
     }
 }
 
@@ -438,11 +421,6 @@ impl<const N: usize> Rls<N> {
         })
     }
 
-    /// A builder with every default.
-    pub fn builder() -> RlsBuilder<N> {
-        RlsBuilder::new()
-    }
-
     /// What [`Rls::update`] would see of a sample, changing nothing: the
     /// a-priori prediction error e = y − φᵀθ̂ and the information φᵀPφ
     /// (Var e = σ²(1 + φᵀPφ)). For a gate that decides before the update.
@@ -615,7 +593,7 @@ mod tests {
 
     #[test]
     fn recovers_theta_from_noise_free_data_to_1e_6() {
-        let mut sut = Rls::<2>::builder().build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2>::default()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         for _ in 0..50_000 {
             let phi = regressor(&mut rng);
@@ -730,7 +708,7 @@ mod tests {
     #[test]
     fn guards_keep_p_finite_over_a_million_frames_without_excitation() {
         let constant = Vector2::new(1.5, 600.0);
-        let mut sut = Rls::<2>::builder().build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2>::default()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(6);
         for _ in 0..2_000 {
             let phi = regressor(&mut rng);
@@ -764,7 +742,12 @@ mod tests {
 
     #[test]
     fn trace_clamp_bounds_p_when_excitation_guard_is_off() {
-        let mut sut = Rls::<2>::builder().min_excitation(0.0).max_trace(50.0).build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2> {
+            min_excitation: 0.0,
+            max_trace: Some(50.0),
+            ..Default::default()
+        })
+        .unwrap();
         // P0 has trace 100.01 > 50: the first update clamps.
         let phi = Vector2::new(1.0, 500.0);
         for _ in 0..100_000 {
@@ -776,7 +759,7 @@ mod tests {
 
     #[test]
     fn symmetric_after_every_update() {
-        let mut sut = Rls::<2>::builder().build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2>::default()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         for _ in 0..10_000 {
             let phi = regressor(&mut rng);
@@ -788,7 +771,7 @@ mod tests {
 
     #[test]
     fn rejects_non_finite_samples_without_touching_state() {
-        let mut sut = Rls::<2>::builder().build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2>::default()).unwrap();
         let before = sut.state();
         let r = sut.update(&Vector2::new(f64::NAN, 1.0), 1.0);
         assert_eq!(r.outcome, Outcome::RejectedNonFinite);
@@ -800,7 +783,7 @@ mod tests {
 
     #[test]
     fn first_sample_is_withheld_for_lack_of_excitation() {
-        let mut sut = Rls::<2>::builder().build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2>::default()).unwrap();
         let r = sut.update(&Vector2::new(1.0, 500.0), 22.0);
         assert_eq!(r.outcome, Outcome::SkippedLowExcitation);
         let r = sut.update(&Vector2::new(2.0, 300.0), 16.4);
@@ -825,7 +808,7 @@ mod tests {
 
     #[test]
     fn reset_covariance_restores_p0_and_counts() {
-        let mut sut = Rls::<2>::builder().build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2>::default()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         for _ in 0..100 {
             let phi = regressor(&mut rng);
@@ -838,7 +821,7 @@ mod tests {
 
     #[test]
     fn restore_rejects_indefinite_p_and_keeps_state() {
-        let mut sut = Rls::<2>::builder().build().unwrap();
+        let mut sut = Rls::new(RlsSettings::<2>::default()).unwrap();
         let before = sut.state();
         let mut bad = before;
         bad.p = Matrix2::new(1.0, 2.0, 2.0, 1.0);
@@ -855,21 +838,26 @@ mod tests {
 
     #[test]
     fn settings_reject_bad_values() {
-        assert!(Rls::<2>::builder().forgetting_factor(1.5).build().is_err());
-        assert!(Rls::<2>::builder().forgetting_factor(0.0).build().is_err());
-        assert!(Rls::<2>::builder().initial_covariance(Vector2::new(1.0, -1.0)).build().is_err());
-        assert!(Rls::<2>::builder().min_excitation(f64::NAN).build().is_err());
-        assert!(Rls::<2>::builder().excitation_window(0.5).build().is_err());
-        assert!(Rls::<2>::builder().max_trace(0.0).build().is_err());
-        let e = Rls::<2>::builder().forgetting_factor(2.0).build().unwrap_err().to_string();
+        let d = RlsSettings::<2>::default();
+        for bad in [
+            RlsSettings { forgetting_factor: 1.5, ..d },
+            RlsSettings { forgetting_factor: 0.0, ..d },
+            RlsSettings { p0_diag: Vector2::new(1.0, -1.0), ..d },
+            RlsSettings { min_excitation: f64::NAN, ..d },
+            RlsSettings { excitation_window: 0.5, ..d },
+            RlsSettings { max_trace: Some(0.0), ..d },
+        ] {
+            assert!(Rls::new(bad).is_err(), "{bad:?}");
+        }
+        let e = Rls::new(RlsSettings { forgetting_factor: 2.0, ..d }).unwrap_err().to_string();
         assert!(e.contains("0.9999"), "{e}");
     }
 
     #[test]
     fn works_for_other_parameter_counts() {
         let theta = SVector::<f64, 3>::new(1.0, -2.0, 0.5);
-        let mut sut =
-            Rls::<3>::builder().initial_covariance(SVector::repeat(100.0)).build().unwrap();
+        let settings = RlsSettings::<3> { p0_diag: SVector::repeat(100.0), ..Default::default() };
+        let mut sut = Rls::new(settings).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for _ in 0..20_000 {
             let phi = SVector::<f64, 3>::from_fn(|_, _| rng.random_range(-1.0..1.0));

@@ -1,6 +1,6 @@
 //! The estimator process's state between two wake-ups, as named steps:
-//! [`crate::run`] wires iceoryx2 to them, and tests drive them in-process
-//! with frames and a virtual clock.
+//! the process (`run`) wires iceoryx2 to them, and tests drive them
+//! in-process with frames and a virtual clock.
 //!
 //! ```text
 //!  wake ─┬─ frames ──▶ Session::take_frames ─▶ on_frame ─▶ Outputs::publish
@@ -17,11 +17,10 @@
 use core::fmt;
 use std::time::Duration;
 
-use shared::{Estimate, Frame};
+use shared::{Estimate, EstimatorCounters, Frame};
 
 use crate::checkpoint::{Checkpoint, CheckpointError};
 use crate::model::MotorEstimator;
-use crate::run::RunSummary;
 
 /// Most frames taken per wake before shutdown and checkpoints are looked
 /// at: a lossless (fast) run can keep the subscriber's buffer full.
@@ -59,6 +58,17 @@ pub trait FrameSource {
 
     /// The next frame waiting, if any; never blocks.
     fn receive(&mut self) -> Result<Option<Frame>, Self::Error>;
+}
+
+/// What a run did ([`Session::shutdown`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RunSummary {
+    /// Counters at the end.
+    pub counters: EstimatorCounters,
+    /// Estimates that could not be published.
+    pub publish_failures: u64,
+    /// Whether it resumed from a checkpoint.
+    pub resumed: bool,
 }
 
 /// What [`Session::new`] needs besides the estimator.

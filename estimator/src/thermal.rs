@@ -13,30 +13,35 @@
 //! integrated exactly over each frame period with the heat held. The model
 //! does not see the ambient temperature's wander (1 K moves R by 0.39 %).
 
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
 /// Copper's temperature coefficient of resistance (1/K) (0.39 %/K).
 pub use shared::paper::COPPER_ALPHA_PER_K;
 
 /// The reference temperature R̂₂₀ is referred to (°C).
 pub const REFERENCE_C: f64 = 20.0;
 
-/// The winding's thermal constants (`[motor]` thermal_*; ambient_c;
-/// coil_r20_ohm).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The winding's thermal constants: keys of `[motor]` (flattened into
+/// [`crate::MotorSettings`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
 pub struct ThermalSettings {
-    /// The healthy coil's equivalent resistance at 20 °C, R = 2/3 (R₁+R₂+R₃)
-    /// (Ω). By default, 2.0793 (board-sim's paper motor).
+    /// Ω, the healthy coil's equivalent R = 2/3 (R1+R2+R3) at 20 °C.
     pub coil_r20_ohm: f64,
-    /// Thermal resistance winding → ambient R_th (K/W). By default, 6.0
-    /// (board-sim's paper motor).
+    /// K/W, thermal resistance R_th, winding to ambient.
+    #[serde(rename = "thermal_resistance_k_per_w")]
     pub resistance_k_per_w: f64,
-    /// Thermal time constant τ = R_th·C_th (s). By default, 150.
+    /// s, thermal time constant τ = R_th·C_th of the winding.
+    #[serde(rename = "thermal_tau_s")]
     pub tau_s: f64,
-    /// Ambient temperature (°C). By default, 25.
+    /// °C, ambient temperature.
     pub ambient_c: f64,
 }
 
 impl Default for ThermalSettings {
     fn default() -> Self {
+        // board-sim's paper motor
         Self { coil_r20_ohm: 2.0793, resistance_k_per_w: 6.0, tau_s: 150.0, ambient_c: 25.0 }
     }
 }
@@ -46,25 +51,25 @@ impl ThermalSettings {
     pub fn check(&self) -> Result<(), String> {
         if !(self.coil_r20_ohm > 0.0 && self.coil_r20_ohm.is_finite()) {
             return Err(format!(
-                "[motor] coil_r20_ohm = {}: give the healthy winding's resistance at 20 °C in Ω (> 0), e.g. 2.0793",
+                "coil_r20_ohm = {}: give the healthy winding's resistance at 20 °C in Ω (> 0), e.g. 2.0793",
                 self.coil_r20_ohm
             ));
         }
         if !(self.resistance_k_per_w >= 0.0 && self.resistance_k_per_w.is_finite()) {
             return Err(format!(
-                "[motor] thermal_resistance_k_per_w = {}: give the winding's thermal resistance in K/W (≥ 0), e.g. 6.0",
+                "thermal_resistance_k_per_w = {}: give the winding's thermal resistance in K/W (≥ 0), e.g. 6.0",
                 self.resistance_k_per_w
             ));
         }
         if !(self.tau_s > 0.0 && self.tau_s.is_finite()) {
             return Err(format!(
-                "[motor] thermal_tau_s = {}: give the winding's thermal time constant in seconds (> 0), e.g. 150",
+                "thermal_tau_s = {}: give the winding's thermal time constant in seconds (> 0), e.g. 150",
                 self.tau_s
             ));
         }
         if !(self.ambient_c > -60.0 && self.ambient_c < 150.0) {
             return Err(format!(
-                "[motor] ambient_c = {}: give the ambient temperature in °C, e.g. 25",
+                "ambient_c = {}: give the ambient temperature in °C, e.g. 25",
                 self.ambient_c
             ));
         }

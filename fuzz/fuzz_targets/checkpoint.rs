@@ -45,8 +45,7 @@ fn check(text: &str) {
     }
     let run = Identity::new("motor0", 24.0, &shared::Scaling::default());
     let _ = id.mismatch(&run);
-    let config = estimator::Config::default();
-    let mut est = MotorEstimator::new(config.rls(), config.model()).expect("default config");
+    let mut est = MotorEstimator::new(estimator::Settings::default()).expect("default settings");
     est.resume(&cp).expect("a decoded checkpoint resumes");
     assert_eq!(*est.rls().theta(), cp.state.theta);
     let p = est.rls().covariance();

@@ -3,23 +3,22 @@
 //!
 //! - `[link]` → `acquisition::master::LinkConfig`, `.validate()`
 //! - `[scaling]` → `shared::Scaling`, `.validate()`, then the conversions
-//! - `[motor]` + `[estimator]` → `estimator::Config::from_file`, `.validate()`;
-//!   a valid one must make `RunOptions` and a `MotorEstimator`, which then
+//! - `[motor]` + `[estimator]` (with `[link] period_ms` and `[scaling]`) →
+//!   `estimator::resolve`; its `RunOptions` must make a `MotorEstimator`, which then
 //!   runs a few frames, and its checkpoint (with the run's identity) must
 //!   decode to the same
-//! - `[classifier]` → `classifier::ClassifierConfig`, `Settings::resolve`
-//!   (with the model forced to the built-in `paper`: the fuzzer must not
-//!   open files it names)
+//! - `[classifier]` (with `[link] period_ms` and `[storage]`) →
+//!   `classifier::resolve` (with the model forced to the built-in `paper`
+//!   by its flag: the fuzzer must not open files it names)
 //! - `[storage]` → `runtime::StorageConfig`, `.validate()`
-//!
-//! `[board_sim]` has no type: board-sim takes its settings from the command
-//! line only, so the table is accepted by `ConfigFile::parse` and read by no one.
+//! - `[board_sim]` → `acquisition::sim::BoardSimConfig`, through the resolver
+//!   (`ConfigFile::get`: schema, values, `validate`)
 #![no_main]
 
 use std::path::Path;
 
 use acquisition::master::LinkConfig;
-use classifier::{ClassifierConfig, Overrides, Settings};
+use acquisition::sim::BoardSimConfig;
 use estimator::{Checkpoint, MotorEstimator, Observation, RunOptions};
 use libfuzzer_sys::fuzz_target;
 use shared::{RawFrame, Scaling};
@@ -44,18 +43,19 @@ fn scaling(s: &Scaling) {
 }
 
 fn estimator(file: &ConfigFile) {
-    let Ok(config) = estimator::Config::from_file(file) else { return };
-    let _ = config.timing();
-    if let Err(e) = config.validate() {
-        let _ = e.to_string();
-        return;
-    }
-    config.timing().expect("a validated config has its timing");
-    let opts =
-        RunOptions::from_config(config.clone()).expect("a validated config makes RunOptions");
+    let args = runtime::args::EstimatorArgs::default();
+    // The state directory is only joined to, never touched, by resolve.
+    let state_dir = Path::new("/nonexistent/fdi-fuzz-state");
+    let opts: RunOptions = match estimator::resolve(file, &args, state_dir) {
+        Ok(o) => o,
+        Err(e) => {
+            let _ = e.to_string();
+            return;
+        }
+    };
     let id = opts.identity();
-    let mut est = MotorEstimator::new(config.rls(), config.model())
-        .expect("a validated config builds a MotorEstimator");
+    let mut est =
+        MotorEstimator::new(opts.settings).expect("resolved settings build a MotorEstimator");
     for k in 0..24u64 {
         let pwm = 0.3 + 0.05 * (k % 11) as f64;
         let ibar = 0.5 + 0.3 * (k % 7) as f64;
@@ -71,24 +71,29 @@ fn estimator(file: &ConfigFile) {
     match Checkpoint::<2>::decode(Path::new("fuzz.ckpt"), &text) {
         Ok((back, back_id)) => {
             assert_eq!(back, cp, "checkpoint of a live estimator changed on the way");
-            // Config::validate leaves [scaling] to acquisition; with a valid
-            // one every identity number is finite, so == is the right test.
-            if config.scaling.validate().is_ok() {
-                assert_eq!(back_id, id, "identity changed on the way");
-            }
+            // resolve checks [scaling]: every identity number is finite,
+            // so == is the right test.
+            assert_eq!(back_id, id, "identity changed on the way");
         }
         Err(e) => panic!("checkpoint of a live estimator does not decode: {e}\n{text}"),
     }
 }
 
 fn classifier(file: &ConfigFile) {
-    let Ok(mut c) = file.table::<ClassifierConfig>("classifier") else { return };
-    c.model = "paper".to_owned();
+    let args = runtime::args::ClassifierArgs {
+        model: Some("paper".to_owned()),
+        ..runtime::args::ClassifierArgs::default()
+    };
     // The state directory is only joined to, never touched, by resolve.
     let state_dir = Path::new("/nonexistent/fdi-fuzz-state");
-    if let Ok(s) = Settings::resolve("fuzz", &c, None, &Overrides::default(), state_dir) {
-        assert!(s.hold >= 1);
-        assert!(!s.unknown_bound.is_nan());
+    match classifier::resolve(file, &args, state_dir) {
+        Ok(s) => {
+            assert!(s.config.hold_estimates >= 1);
+            assert!(!s.unknown_bound.is_nan());
+        }
+        Err(e) => {
+            let _ = e.to_string();
+        }
     }
 }
 
@@ -112,4 +117,5 @@ fuzz_target!(|data: &[u8]| {
     if let Ok(s) = file.table::<StorageConfig>("storage") {
         let _ = s.validate().map_err(|e| e.to_string());
     }
+    let _ = file.get::<BoardSimConfig>().map_err(|e| e.to_string());
 });

@@ -1,6 +1,6 @@
 //! Frame recordings: `estimator::replay` of the input as acquisition's CSV
 //! (header `seq,t_sample_ns,ph1_a,ph2_a,ib_a,pwm,rpm`) through a
-//! `MotorEstimator` made from `estimator::Config::default()`, as
+//! `MotorEstimator` made from `estimator::Settings::default()`, as
 //! `estimator replay` does, into `std::io::sink()`. One frame counted per
 //! row written.
 #![no_main]
@@ -11,8 +11,7 @@ use estimator::MotorEstimator;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let config = estimator::Config::default();
-    let mut est = MotorEstimator::new(config.rls(), config.model()).expect("default config");
+    let mut est = MotorEstimator::new(estimator::Settings::default()).expect("default settings");
     match estimator::replay(
         data,
         Path::new("fuzz.csv"),

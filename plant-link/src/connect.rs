@@ -207,20 +207,17 @@ fn io_error(e: &ConnectionError) -> Option<&std::io::Error> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::MqttTable;
 
-    fn settings(t: MqttTable) -> Settings {
-        Settings::from_table("m1", &t, None, None).unwrap()
-    }
-
-    fn plain() -> MqttTable {
-        MqttTable { host: Some("127.0.0.1".into()), plain: Some(true), ..MqttTable::default() }
+    /// Settings of a plain-TCP broker on 127.0.0.1 with the `[mqtt]` keys `extra`.
+    fn settings(extra: &str) -> Settings {
+        let text = format!("[mqtt]\nhost = \"127.0.0.1\"\nplain = true\n{extra}");
+        let file = runtime::ConfigFile::parse(std::path::Path::new("x.toml"), &text).unwrap();
+        crate::config::resolve(&file, "m1").unwrap().unwrap()
     }
 
     #[test]
     fn a_refused_login_is_fatal_and_names_the_user() {
-        let c = Connect::prepare(&settings(MqttTable { username: Some("fdi".into()), ..plain() }))
-            .unwrap();
+        let c = Connect::prepare(&settings("username = \"fdi\"\n")).unwrap();
         let f = classify(
             &ConnectionError::ConnectionRefused(ConnectReturnCode::BadUserNamePassword),
             &c,
@@ -235,7 +232,7 @@ mod tests {
 
     #[test]
     fn a_refused_connection_is_transient() {
-        let c = Connect::prepare(&settings(plain())).unwrap();
+        let c = Connect::prepare(&settings("")).unwrap();
         let e = ConnectionError::Io(std::io::Error::from(std::io::ErrorKind::ConnectionRefused));
         assert!(matches!(classify(&e, &c), Failure::Transient { kind: "refused", .. }));
         assert!(matches!(
@@ -246,7 +243,7 @@ mod tests {
 
     #[test]
     fn an_untrusted_certificate_is_fatal() {
-        let c = Connect::prepare(&settings(plain())).unwrap();
+        let c = Connect::prepare(&settings("")).unwrap();
         let r = rustls::Error::InvalidCertificate(rustls::CertificateError::UnknownIssuer);
         let e = ConnectionError::Tls(rumqttc::TlsError::Io(std::io::Error::new(
             std::io::ErrorKind::InvalidData,

@@ -7,16 +7,17 @@
 //! acquisition ──LinkHealth──▶
 //! ```
 //!
-//! - [`Settings`]: the `[mqtt]` table resolved; [`Connect`]: the files it
-//!   names read and checked (TLS through rustls, the password), each
+//! - [`MqttTable`]: the `[mqtt]` table; [`resolve`]: the [`Settings`] it
+//!   makes (none without a host); [`Connect`]: the files they name read
+//!   and checked (TLS through rustls, the password), each
 //!   misconfiguration one line ([`SetupError`]).
 //! - [`Reporter`]: diagnoses → [`StateRecord`] (rate-limited) and
 //!   [`EventRecord`] (one per change of class or state).
 //! - [`EventQueue`]: the bounded on-disk store-and-forward queue of events.
 //! - [`Forwarder`]: queue, latest state and session, driven by messages;
 //!   events leave the queue only when the broker acknowledges them.
-//! - [`run`]: the process (diagnosis thread, forwarder thread, connection
-//!   thread with backoff).
+//! - [`run()`]: the process (diagnosis thread, forwarder thread, connection
+//!   thread with backoff); [`main`]: the binary's.
 //!
 //! Topics `<topic_prefix>/<instance>/state` (retained, QoS 1),
 //! `…/events` (QoS 1), `…/status` (retained `online`; `offline` on a clean
@@ -34,8 +35,7 @@ mod run;
 mod tls;
 
 pub use config::{
-    DEFAULT_QUEUE_MAX_EVENTS, DEFAULT_STATE_INTERVAL_MS, DEFAULT_TOPIC_PREFIX, MqttTable,
-    PLAIN_PORT, Security, Settings, SetupError, TLS_PORT, Topics, is_configured,
+    MqttTable, PLAIN_PORT, Security, Settings, SetupError, TLS_PORT, Topics, resolve,
 };
 pub use connect::{Connect, Failure, OFFLINE, ONLINE};
 pub use forward::{Broker, Counters, Flow, Forwarder, Msg, WINDOW};
@@ -43,4 +43,4 @@ pub use net::{BACKOFF_MAX, BACKOFF_MIN};
 pub use payload::{EventRecord, LinkView, Reported, StateRecord};
 pub use queue::{EventQueue, FILE_NAME as QUEUE_FILE, QueueError};
 pub use report::{LINK_STALE, Output, Reporter, SILENCE};
-pub use run::{RunError, run};
+pub use run::{RunError, main, run};

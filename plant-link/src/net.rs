@@ -4,7 +4,7 @@
 //! backoff from [`BACKOFF_MIN`] doubling to [`BACKOFF_MAX`] between
 //! failed attempts. It tells the forwarder what happens ([`Msg`]) and logs
 //! one line per change of the connection's condition, not one per retry.
-//! A fatal failure ([`Failure::Fatal`]) is kept for `main` and stops the
+//! A fatal failure ([`Failure::Fatal`]) is kept for [`crate::run()`] and stops the
 //! process.
 
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};

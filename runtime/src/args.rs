@@ -89,7 +89,7 @@ pub struct EstimatorArgs {
     /// checkpoint; default: estimator.ckpt in the state directory).
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
-    /// Checkpoint interval in ms (overrides `[estimator]` checkpoint_interval_ms; default 5000).
+    /// Checkpoint interval in ms (overrides `[estimator]` checkpoint_interval_ms).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub checkpoint_interval_ms: Option<u64>,
 }
@@ -124,10 +124,12 @@ pub struct ClassifierArgs {
     /// Screen: auto (dashboard on a terminal, else plain lines), tui, plain, off.
     #[arg(long, value_enum)]
     pub screen: Option<Screen>,
-    /// Consecutive estimates a new class must hold before it is reported [default: 50].
+    /// Consecutive estimates a new class must hold before it is reported
+    /// (overrides `[classifier]` hold_estimates).
     #[arg(long)]
     pub hold: Option<u32>,
-    /// Probability of the χ² bound past which an estimate is unknown [default: 0.999].
+    /// Probability of the χ² bound past which an estimate is unknown
+    /// (overrides `[classifier]` unknown_probability).
     #[arg(long = "unknown-p")]
     pub unknown_p: Option<f64>,
 }

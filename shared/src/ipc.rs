@@ -466,7 +466,7 @@ impl<T: core::fmt::Debug + ZeroCopySend + 'static> Inlet<T> {
         Ok(Self { subscriber, listener, name })
     }
 
-    /// The listener, for attaching to a [`WaitSet`].
+    /// The listener, to wait on (`runtime::wait::Wait`, or a WaitSet).
     pub fn listener(&self) -> &Listener<ipc::Service> {
         &self.listener
     }

@@ -10,7 +10,9 @@
 //!   [`crate::transport::Transport`], [`Clock`] and [`Sink`];
 //! - [`pacing`]: when to wake for the next frame (once per frame, not per
 //!   byte, when the frames come at the period);
-//! - [`run()`]: the machine on the serial port, CLOCK_MONOTONIC and iceoryx2.
+//! - [`run()`]: the machine on the serial port, CLOCK_MONOTONIC and iceoryx2;
+//! - [`resolve`]: the settings of a run ([`AcqConfig`]) from the instance's
+//!   configuration (`[link]`, [`LinkConfig`]) and command line.
 
 pub mod config;
 pub mod machine;
@@ -18,7 +20,7 @@ pub mod pacing;
 pub mod record;
 pub mod run;
 
-pub use config::{AcqConfig, LinkConfig};
+pub use config::{AcqConfig, LinkConfig, ResolveError, resolve};
 pub use machine::{AcqSummary, Acquisition, Clock, MonotonicClock, Params, Sink};
 pub use record::Recorder;
-pub use run::{AcqError, run};
+pub use run::{AcqError, main, run};

@@ -1,17 +1,23 @@
 //! `run()`: the state machine of [`super::machine`] on the real serial
 //! port, CLOCK_MONOTONIC and the iceoryx2 outlets (plus the recorder), until
-//! SIGINT / SIGTERM or `--max-frames`.
+//! SIGINT / SIGTERM or `--max-frames`, inside the process skeleton
+//! ([`runtime::Process`]); [`main`] is the binary's.
 //!
 //! It never spins: it waits on the port (ppoll(2) with a timeout up to the
 //! next deadline or report) or, once the frames come at the period, sleeps on
 //! absolute time until just before the next frame's last byte
 //! ([`super::pacing`]).
 
+use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
-use shared::{Delivery, Frame, IpcError, LinkHealth, Outlet, shutdown, topic};
+use iceoryx2::prelude::*;
+use runtime::Process;
+use runtime::args::AcquisitionArgs;
+use runtime::process::StartError;
+use shared::{Delivery, Frame, IpcError, LinkHealth, Outlet, topic};
 
-use super::config::AcqConfig;
+use super::config::{AcqConfig, resolve};
 use super::machine::{AcqSummary, Acquisition, MonotonicClock, Params, Sink};
 use super::record::Recorder;
 use crate::transport::{PortOpenError, SerialTransport};
@@ -28,9 +34,10 @@ pub enum AcqError {
     /// The record file could not be opened.
     #[error(transparent)]
     Record(#[from] super::record::RecordError),
-    /// Another acquisition runs this instance.
+    /// The process could not start (another acquisition runs this
+    /// instance, or the signals or iceoryx2 failed).
     #[error(transparent)]
-    Lock(#[from] runtime::LockError),
+    Start(#[from] StartError),
 }
 
 /// The real outputs: the frames and link-health outlets, and the record.
@@ -56,7 +63,7 @@ impl Sink for Outlets {
     }
 }
 
-fn open(cfg: &AcqConfig) -> Result<SerialTransport, PortOpenError> {
+fn open_port(cfg: &AcqConfig) -> Result<SerialTransport, PortOpenError> {
     let port = SerialTransport::open(&cfg.port, cfg.link.baud)?;
     if cfg.link.low_latency
         && let Err(e) = port.set_low_latency()
@@ -72,66 +79,41 @@ fn open(cfg: &AcqConfig) -> Result<SerialTransport, PortOpenError> {
     Ok(port)
 }
 
-/// Runs until SIGINT / SIGTERM (or `max_frames`): token return, record
-/// flushed, and the counters back.
-pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
-    // One acquisition per instance, before the port or a service is touched.
-    let _lock = runtime::InstanceLock::acquire(&cfg.instance, "acquisition")?;
-    let node = shared::ipc::node("acquisition")?;
-    let delivery = if cfg.lossless { Delivery::Lossless } else { Delivery::RealTime };
-    let frames = Outlet::<Frame>::open(&node, &cfg.instance, topic::FRAMES, delivery)?;
-    let link = Outlet::<LinkHealth>::open(&node, &cfg.instance, topic::LINK, Delivery::RealTime)?;
-    let recorder = match &cfg.record {
-        Some(p) => Some(Recorder::open(p, cfg.storage, &cfg.state_dir, cfg.lossless)?),
-        None => None,
-    };
-    let period_ms = cfg.link.period_ms;
+impl Outlets {
+    /// The frames (lossless in fast runs) and link-health outlets of the
+    /// instance, and the record if one is asked for.
+    fn open(node: &Node<ipc::Service>, cfg: &AcqConfig) -> Result<Self, AcqError> {
+        let delivery = if cfg.lossless { Delivery::Lossless } else { Delivery::RealTime };
+        let frames = Outlet::<Frame>::open(node, &cfg.instance, topic::FRAMES, delivery)?;
+        let link =
+            Outlet::<LinkHealth>::open(node, &cfg.instance, topic::LINK, Delivery::RealTime)?;
+        let recorder = match &cfg.record {
+            Some(p) => Some(Recorder::open(p, cfg.storage, &cfg.state_dir, cfg.lossless)?),
+            None => None,
+        };
+        Ok(Self { frames, link, recorder })
+    }
 
-    // The first open is the engineer's: a wrong path is fatal. After that a
-    // vanished port is a link fault, reopened with backoff.
-    let line = open(cfg)?;
-    if cfg.wait_subscribers > 0 {
-        tracing::info!(n = cfg.wait_subscribers, "waiting for subscribers before the request");
-        if !frames.wait_for_subscribers(
-            cfg.wait_subscribers,
-            Duration::from_millis(300),
-            Duration::from_secs(30),
-        ) {
-            tracing::warn!(
-                n = cfg.wait_subscribers,
-                have = frames.subscribers(),
-                "subscribers did not come; starting anyway"
-            );
+    /// Waits (a bounded time) for the subscribers a lossless run asks for.
+    fn wait_for_subscribers(&self, n: usize) {
+        if n == 0 {
+            return;
+        }
+        tracing::info!(n, "waiting for subscribers before the request");
+        if !self.frames.wait_for_subscribers(n, Duration::from_millis(300), Duration::from_secs(30))
+        {
+            let have = self.frames.subscribers();
+            tracing::warn!(n, have, "subscribers did not come; starting anyway");
         }
     }
-    let outlets = Outlets { frames, link, recorder };
-    let mut acq =
-        Acquisition::new(Params::from_config(cfg), line, || open(cfg), MonotonicClock, outlets);
-    // Last, from this thread: the recorder's thread is already running and
-    // keeps normal priority; the ports and segments are mapped.
-    for w in cfg.link.realtime.apply() {
-        tracing::warn!("{w}");
-    }
-    let mut watchdog = runtime::supervisor::Watchdog::from_env();
-    runtime::supervisor::ready(&format!("reading {} for fdi/{}", cfg.port, cfg.instance));
-    tracing::info!(port = %cfg.port, instance = %cfg.instance, period_ms, lossless = cfg.lossless, "acquisition started");
 
-    // The loop's errors end it, but never skip the token return below.
-    let mut result = Ok(());
-    while !shutdown::requested() && !acq.finished() {
-        watchdog.tick(shared::monotonic_ns());
-        if let Err(e) = acq.step() {
-            result = Err(e);
-            break;
-        }
-    }
-    runtime::supervisor::stopping();
-    let (summary, outlets) = acq.shutdown();
-    if let Some(r) = outlets.recorder {
+    /// The record flushed and closed, and what it missed said once.
+    fn finish(self) {
+        let Some(r) = self.recorder else { return };
         let stats = r.stats().clone();
         r.finish();
-        let not_written = stats.rows_not_written.load(std::sync::atomic::Ordering::Relaxed);
-        let dropped = stats.rows_dropped.load(std::sync::atomic::Ordering::Relaxed);
+        let not_written = stats.rows_not_written.load(Relaxed);
+        let dropped = stats.rows_dropped.load(Relaxed);
         if not_written + dropped > 0 {
             tracing::warn!(
                 not_written,
@@ -140,6 +122,56 @@ pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
             );
         }
     }
+}
+
+/// Runs until SIGINT / SIGTERM (or `max_frames`): token return, record
+/// flushed, and the counters back.
+pub fn run(cfg: &AcqConfig) -> Result<AcqSummary, AcqError> {
+    // One acquisition per instance, before the port or a service is touched.
+    let mut process = Process::start("acquisition", &cfg.instance)?;
+    let outlets = Outlets::open(process.node(), cfg)?;
+    // The first open is the engineer's: a wrong path is fatal. After that a
+    // vanished port is a link fault, reopened with backoff.
+    let line = open_port(cfg)?;
+    outlets.wait_for_subscribers(cfg.wait_subscribers);
+    let mut acq = Acquisition::new(
+        Params::from_config(cfg),
+        line,
+        || open_port(cfg),
+        MonotonicClock,
+        outlets,
+    );
+    // The recorder's thread is already running and keeps normal priority;
+    // the ports and segments are mapped.
+    process.ready(&cfg.link.realtime, &format!("reading {} for fdi/{}", cfg.port, cfg.instance));
+    tracing::info!(port = %cfg.port, instance = %cfg.instance, period_ms = cfg.link.period_ms,
+        lossless = cfg.lossless, "acquisition started");
+
+    // The loop's errors end it, but never skip the token return below.
+    let mut result = Ok(());
+    while process.running() && !acq.finished() {
+        process.tick(shared::monotonic_ns());
+        if let Err(e) = acq.step() {
+            result = Err(e);
+            break;
+        }
+    }
+    process.stopping();
+    let (summary, outlets) = acq.shutdown();
+    outlets.finish();
     result?;
     Ok(summary)
+}
+
+/// The `acquisition` binary: the instance's configuration ([`resolve`]),
+/// then [`run()`].
+pub fn main(args: AcquisitionArgs) -> anyhow::Result<()> {
+    let instance = &args.common.instance;
+    shared::ipc::validate_instance(instance)?;
+    let file = runtime::config::load_for(instance, args.common.config.as_deref())?;
+    let state_dir = runtime::state::resolve(instance, args.common.state_dir.as_deref())?;
+    let cfg = resolve(&file, &args, &state_dir)?;
+    let summary = run(&cfg)?;
+    tracing::debug!(?summary, "done");
+    Ok(())
 }

@@ -5,9 +5,12 @@
 //! - [`Link`] applies the scenario's link faults to the bytes.
 //! - [`run()`] puts them on a serial line, paced in real time or as
 //!   fast as the reader takes them, and publishes the truth.
+//! - [`resolve`]: the settings of a run ([`SimConfig`]) from the
+//!   `[board_sim]` table ([`BoardSimConfig`]) and the command line.
 
 pub mod board;
 pub mod calibration;
+pub mod config;
 pub mod link;
 pub mod motor;
 pub mod profile;
@@ -15,8 +18,9 @@ pub mod run;
 pub mod scenario;
 
 pub use board::{Board, BoardSample, Prbs};
+pub use config::{BoardSimConfig, Line, ResolveError, SimConfig, resolve};
 pub use link::{Impaired, Link, LinkAction};
 pub use motor::{Motor, MotorParams, MotorState, ThermalParams};
 pub use profile::{N_CLASSES, Profile};
-pub use run::{Line, SimConfig, SimError, SimSummary, run};
+pub use run::{SimError, SimSummary, main, run};
 pub use scenario::{LinkFault, LinkFaultKind, Scenario, ScenarioError};

@@ -8,71 +8,27 @@
 //! the baud rate. Fast: frames go as fast as the reader takes them; the
 //! blocking write is the back-pressure, so none is lost.
 
-use std::path::PathBuf;
+use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
+use runtime::Process;
+use runtime::args::BoardSimArgs;
+use runtime::process::StartError;
 use shared::{
     BAUD, COMMAND_LEN, Command, CommandKind, Delivery, Outlet, Truth, monotonic_ns,
     protocol::char_time_ns, shutdown, sleep_until_ns, topic,
 };
 
-use super::board::Board;
-use super::link::{Link, LinkAction};
-use super::profile::Profile;
-use super::scenario::Scenario;
+use super::board::{Board, BoardSample};
+use super::config::{Line, SimConfig, resolve};
+use super::link::{Impaired, Link, LinkAction};
 use crate::transport::{Pty, SerialTransport, Transport};
 
-/// Where board-sim talks.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Line {
-    /// A pseudo-terminal whose slave is linked at this path.
-    Pty(PathBuf),
-    /// A real serial device.
-    Port(String),
-}
-
-/// Everything a board-sim run needs. [`SimConfig::new`] states the defaults.
-#[derive(Debug, Clone)]
-pub struct SimConfig {
-    /// The line.
-    pub line: Line,
-    /// As fast as the reader takes frames, instead of real time. By default, false.
-    pub fast: bool,
-    /// Motor profile. By default, `paper`.
-    pub profile: Profile,
-    /// Scenario. By default, `paper-1`.
-    pub scenario: Scenario,
-    /// Seed of all randomness. By default, 1.
-    pub seed: u64,
-    /// Instance name for the truth channel. By default, `motor0`.
-    pub instance: String,
-    /// Publish the truth channel. By default, true.
-    pub publish_truth: bool,
-    /// How long to wait for token return after the scenario's end. By default, 10 s.
-    pub linger: Duration,
-    /// Wall time a disconnect lasts in fast mode (in real time it lasts its
-    /// scenario interval). By default, 500 ms.
-    pub fast_disconnect: Duration,
-}
-
-impl SimConfig {
-    /// Defaults on `line`.
-    pub fn new(line: Line) -> Self {
-        Self {
-            line,
-            fast: false,
-            profile: Profile::paper(),
-            scenario: Scenario::builtin("paper-1").expect("built-in"),
-            seed: 1,
-            instance: shared::DEFAULT_INSTANCE.to_owned(),
-            publish_truth: true,
-            linger: Duration::from_secs(10),
-            fast_disconnect: Duration::from_millis(500),
-        }
-    }
-}
+/// Wall time a disconnect lasts in fast mode (in real time it lasts its
+/// scenario interval).
+const FAST_DISCONNECT: Duration = Duration::from_millis(500);
 
 /// Why board-sim stopped early.
 #[derive(Debug, thiserror::Error)]
@@ -86,6 +42,10 @@ pub enum SimError {
     /// iceoryx2 failed.
     #[error(transparent)]
     Ipc(#[from] shared::IpcError),
+    /// The process could not start (another board-sim runs this instance,
+    /// or the signals or iceoryx2 failed).
+    #[error(transparent)]
+    Start(#[from] StartError),
 }
 
 /// What a run did.
@@ -210,106 +170,151 @@ fn wait_for_request(
     }
 }
 
-/// Runs board-sim until the scenario ends (and the master returns the token
-/// or `linger` passes), token return, or SIGINT / SIGTERM.
-pub fn run(cfg: SimConfig, mut on_ready: impl FnMut(&str)) -> Result<SimSummary, SimError> {
-    let mut summary = SimSummary::default();
-    let node = shared::ipc::node("board-sim")?;
-    let delivery = if cfg.fast { Delivery::Lossless } else { Delivery::RealTime };
-    let truth = if cfg.publish_truth {
-        Some(Outlet::<Truth>::open(&node, &cfg.instance, topic::TRUTH, delivery)?)
-    } else {
-        None
-    };
-    let (cmd_tx, cmd_rx) = mpsc::channel();
-    let mut line = Some(open_line(&cfg.line, &cmd_tx)?);
-    on_ready(&line.as_ref().expect("open").name);
-    tracing::info!(line = %line.as_ref().expect("open").name, scenario = %cfg.scenario.name,
-        profile = cfg.profile.name, fast = cfg.fast, "waiting for the master's request");
+/// A run on its line: the outlet of the truth, the commands from the
+/// master, and what it did so far.
+struct Sim<'a> {
+    cfg: &'a SimConfig,
+    truth: Option<Outlet<Truth>>,
+    commands: mpsc::Receiver<Command>,
+    commands_tx: mpsc::Sender<Command>,
+    line: Option<OpenLine>,
+    summary: SimSummary,
+}
 
-    let Some(request) = wait_for_request(&cmd_rx, &mut summary, None) else {
-        return Ok(summary);
-    };
-    let period_ns = u64::from(request.period_ms) * 1_000_000;
-    let mut board =
-        Board::new(cfg.profile.clone(), cfg.scenario.clone(), cfg.seed, request.period_ms);
-    let mut link = Link::new(&cfg.scenario, cfg.seed, board.period_s());
-    let char_ns = char_time_ns(BAUD);
-    tracing::info!(
-        period_ms = request.period_ms,
-        frames = board.total_frames(),
-        "token received, sending"
-    );
+/// When frame k starts: t₀ + (k − k₀)·period, restarted after a token return.
+#[derive(Debug, Clone, Copy)]
+struct Schedule {
+    t0: u64,
+    k0: u64,
+    period_ns: u64,
+}
 
-    let mut t0 = monotonic_ns() + 1_000_000;
-    let mut k0 = 0u64; // frame index at t0 (the schedule restarts after token return)
-    let mut down_until: Option<f64> = None;
-    while let Some(mut sample) = board.next_frame() {
-        summary.frames_built += 1;
-        if shutdown::requested() {
-            break;
+impl Schedule {
+    /// Frame 0 a millisecond from now.
+    fn new(period_ns: u64) -> Self {
+        Self { t0: monotonic_ns() + 1_000_000, k0: 0, period_ns }
+    }
+
+    /// Frame `k` a millisecond from now.
+    fn restart(&mut self, k: u64) {
+        *self = Self { k0: k, ..Self::new(self.period_ns) };
+    }
+
+    fn at(&self, k: u64) -> u64 {
+        self.t0 + (k - self.k0) * self.period_ns
+    }
+}
+
+impl Sim<'_> {
+    /// Sends frames from `request` on until the board's last frame (true:
+    /// wait for the token), a stop (true), or a token return after which no
+    /// request comes (false).
+    fn send_frames(&mut self, request: Command) -> Result<bool, SimError> {
+        let cfg = self.cfg;
+        let mut board =
+            Board::new(cfg.profile.clone(), cfg.scenario.clone(), cfg.seed, request.period_ms);
+        let mut link = Link::new(&cfg.scenario, cfg.seed, board.period_s());
+        tracing::info!(
+            period_ms = request.period_ms,
+            frames = board.total_frames(),
+            "token received, sending"
+        );
+        let mut schedule = Schedule::new(u64::from(request.period_ms) * 1_000_000);
+        let mut down_until: Option<f64> = None;
+        while let Some(mut sample) = board.next_frame() {
+            self.summary.frames_built += 1;
+            if shutdown::requested() {
+                break;
+            }
+            if !self.take_commands(&mut schedule, sample.truth.seq) {
+                return Ok(false);
+            }
+            let sample_ns = if cfg.fast {
+                monotonic_ns()
+            } else {
+                let at = schedule.at(sample.truth.seq);
+                let _ = sleep_until_ns(at); // EINTR: the loop sees shutdown next frame
+                at
+            };
+            let t = sample.truth.motor_time_s;
+            let imp = link.impair(t, &sample.bytes);
+            self.publish_truth(&mut sample, sample_ns, &imp)?;
+            // A disconnect: close the line, and bring a new one up when it ends.
+            if let LinkAction::Disconnect { until_s } = imp.action {
+                self.disconnect(t, until_s);
+                down_until = Some(until_s);
+                continue;
+            }
+            if down_until.take().is_some() {
+                self.line = Some(open_line(&cfg.line, &self.commands_tx)?);
+                tracing::info!(motor_time_s = t, "link up again");
+            }
+            if imp.action != LinkAction::Silence {
+                self.write_frame(imp.as_slice(), sample_ns)?;
+            }
         }
-        // Token return: stop sending until the next request.
-        while let Ok(c) = cmd_rx.try_recv() {
+        Ok(true)
+    }
+
+    /// The master's commands since the last frame: after a token return,
+    /// the wait for the next request (false: none came), then the schedule
+    /// starts again at frame `k`.
+    fn take_commands(&mut self, schedule: &mut Schedule, k: u64) -> bool {
+        while let Ok(c) = self.commands.try_recv() {
             match c.kind {
                 CommandKind::TokenReturn => {
-                    summary.token_returns += 1;
+                    self.summary.token_returns += 1;
                     tracing::info!("token returned, idle");
-                    if wait_for_request(&cmd_rx, &mut summary, None).is_none() {
-                        return Ok(summary);
+                    if wait_for_request(&self.commands, &mut self.summary, None).is_none() {
+                        return false;
                     }
-                    t0 = monotonic_ns() + 1_000_000;
-                    k0 = sample.truth.seq;
+                    schedule.restart(k);
                 }
-                CommandKind::Request => summary.requests += 1, // already sending
+                CommandKind::Request => self.summary.requests += 1, // already sending
             }
         }
-        let sample_ns = if cfg.fast {
-            monotonic_ns()
-        } else {
-            let at = t0 + (sample.truth.seq - k0) * period_ns;
-            let _ = sleep_until_ns(at); // EINTR: the loop sees shutdown next frame
-            at
-        };
-        let t = sample.truth.motor_time_s;
-        let imp = link.impair(t, &sample.bytes);
+        true
+    }
+
+    fn publish_truth(
+        &mut self,
+        sample: &mut BoardSample,
+        sample_ns: u64,
+        imp: &Impaired,
+    ) -> Result<(), SimError> {
         sample.truth.sample_ns = sample_ns;
         sample.truth.link_fault = imp.flags;
-        if let Some(out) = &truth {
+        if let Some(out) = &self.truth {
             out.send(sample.truth)?;
         }
-        // A disconnect: close the line, and bring a new one up when it ends.
-        if let LinkAction::Disconnect { until_s } = imp.action {
-            if line.take().is_some() {
-                summary.disconnects += 1;
-                tracing::info!(motor_time_s = t, until_s, "link down (disconnect)");
-                if cfg.fast {
-                    std::thread::sleep(cfg.fast_disconnect);
-                }
+        Ok(())
+    }
+
+    fn disconnect(&mut self, t: f64, until_s: f64) {
+        if self.line.take().is_some() {
+            self.summary.disconnects += 1;
+            tracing::info!(motor_time_s = t, until_s, "link down (disconnect)");
+            if self.cfg.fast {
+                std::thread::sleep(FAST_DISCONNECT);
             }
-            down_until = Some(until_s);
-            continue;
         }
-        if down_until.take().is_some() {
-            line = Some(open_line(&cfg.line, &cmd_tx)?);
-            tracing::info!(motor_time_s = t, "link up again");
-        }
-        if imp.action == LinkAction::Silence {
-            continue;
-        }
-        let Some(l) = line.as_mut() else { continue };
-        let bytes = imp.as_slice();
-        let res = if cfg.fast {
+    }
+
+    /// Puts one (impaired) frame on the line: at once in fast mode, else
+    /// each byte when its stop bit ends, t_k + (j+1)·10/baud.
+    fn write_frame(&mut self, bytes: &[u8], sample_ns: u64) -> Result<(), SimError> {
+        let Some(l) = self.line.as_mut() else { return Ok(()) };
+        let res = if self.cfg.fast {
             l.tx.write_all(bytes)
         } else {
-            // Each byte arrives when its stop bit ends: t_k + (j+1)·10/baud.
+            let char_ns = char_time_ns(BAUD);
             let mut r = Ok(());
             for (j, b) in bytes.iter().enumerate() {
                 let at = sample_ns + (j as u64 + 1) * char_ns;
                 let _ = sleep_until_ns(at);
                 let late = monotonic_ns().saturating_sub(at);
-                summary.max_late_ns = summary.max_late_ns.max(late);
-                summary.late_bytes += u64::from(late > 1_000_000);
+                self.summary.max_late_ns = self.summary.max_late_ns.max(late);
+                self.summary.late_bytes += u64::from(late > 1_000_000);
                 r = l.tx.write_all(std::slice::from_ref(b));
                 if r.is_err() {
                     break;
@@ -318,24 +323,75 @@ pub fn run(cfg: SimConfig, mut on_ready: impl FnMut(&str)) -> Result<SimSummary,
             r
         };
         res.map_err(|e| SimError::Line(l.name.clone(), e))?;
-        summary.frames_sent += 1;
-        summary.bytes_sent += bytes.len() as u64;
+        self.summary.frames_sent += 1;
+        self.summary.bytes_sent += bytes.len() as u64;
+        Ok(())
     }
-    if shutdown::requested() {
-        tracing::info!(frames = summary.frames_sent, "stopping on a signal");
-        return Ok(summary);
-    }
-    tracing::info!(frames = summary.frames_sent, "scenario over, waiting for token return");
-    let deadline = monotonic_ns() + cfg.linger.as_nanos() as u64;
-    while !shutdown::requested() && monotonic_ns() < deadline {
-        match cmd_rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(c) if c.kind == CommandKind::TokenReturn => {
-                summary.token_returns += 1;
-                break;
+
+    /// After the scenario's end: the token return, for at most `linger`.
+    fn linger(&mut self) {
+        tracing::info!(
+            frames = self.summary.frames_sent,
+            "scenario over, waiting for token return"
+        );
+        let deadline = monotonic_ns() + self.cfg.linger.as_nanos() as u64;
+        while !shutdown::requested() && monotonic_ns() < deadline {
+            match self.commands.recv_timeout(Duration::from_millis(200)) {
+                Ok(c) if c.kind == CommandKind::TokenReturn => {
+                    self.summary.token_returns += 1;
+                    break;
+                }
+                Ok(_) => self.summary.requests += 1,
+                Err(_) => {}
             }
-            Ok(_) => summary.requests += 1,
-            Err(_) => {}
         }
     }
-    Ok(summary)
+}
+
+/// Runs board-sim until the scenario ends (and the master returns the token
+/// or `linger` passes), token return, or SIGINT / SIGTERM. `on_ready` gets
+/// the line's name once it is up.
+pub fn run(cfg: &SimConfig, on_ready: impl FnOnce(&str)) -> Result<SimSummary, SimError> {
+    // One board-sim per instance: a second would publish a second truth.
+    let process = Process::start("board-sim", &cfg.instance)?;
+    let delivery = if cfg.fast { Delivery::Lossless } else { Delivery::RealTime };
+    let truth = match cfg.publish_truth {
+        true => Some(Outlet::<Truth>::open(process.node(), &cfg.instance, topic::TRUTH, delivery)?),
+        false => None,
+    };
+    let (commands_tx, commands) = mpsc::channel();
+    let line = open_line(&cfg.line, &commands_tx)?;
+    on_ready(&line.name);
+    tracing::info!(line = %line.name, scenario = %cfg.scenario.name,
+        profile = cfg.profile.name, fast = cfg.fast, "waiting for the master's request");
+    let mut sim =
+        Sim { cfg, truth, commands, commands_tx, line: Some(line), summary: SimSummary::default() };
+    let Some(request) = wait_for_request(&sim.commands, &mut sim.summary, None) else {
+        return Ok(sim.summary);
+    };
+    if !sim.send_frames(request)? {
+        return Ok(sim.summary);
+    }
+    if shutdown::requested() {
+        tracing::info!(frames = sim.summary.frames_sent, "stopping on a signal");
+    } else {
+        sim.linger();
+    }
+    Ok(sim.summary)
+}
+
+/// The `board-sim` binary: its settings ([`resolve`]: `[board_sim]` of the
+/// instance's files and the flags), then [`run()`], which prints
+/// `ready <line>` on stdout once the line is up.
+pub fn main(args: BoardSimArgs) -> anyhow::Result<()> {
+    shared::ipc::validate_instance(&args.instance)?;
+    let file = runtime::config::load_for(&args.instance, None)?;
+    let cfg = resolve(&file, &args)?;
+    let summary = run(&cfg, |name| {
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, "ready {name}");
+        let _ = out.flush();
+    })?;
+    tracing::info!(?summary, "board-sim done");
+    Ok(())
 }

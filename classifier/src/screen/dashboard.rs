@@ -115,7 +115,7 @@ fn render_head(frame: &mut Frame, area: Rect, m: &View) {
                         .iter()
                         .cloned()
                         .fold(0.0, f64::max),
-                    super::change_text(d)
+                    super::change_text(d, m.period_s)
                 )),
             ]
         }
@@ -287,7 +287,7 @@ mod tests {
     #[test]
     fn shows_reported_class_and_posteriors() {
         let model = Model::paper();
-        let mut m = Monitor::new("motor0", &model, 10.828, 50, 600);
+        let mut m = Monitor::new("motor0", &model, 10.828, 50, 20, 600);
         for k in 0..200u64 {
             let mut d = Diagnosis {
                 seq: k,
@@ -357,7 +357,7 @@ mod tests {
     #[test]
     fn draws_before_any_estimate_and_on_a_tiny_terminal() {
         let model = Model::paper();
-        let m = Monitor::new("motor0", &model, 10.828, 50, 600);
+        let m = Monitor::new("motor0", &model, 10.828, 50, 20, 600);
         for (w, h) in [(120, 32), (20, 5)] {
             let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
             let view = m.view(0);

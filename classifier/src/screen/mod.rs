@@ -118,6 +118,7 @@ pub struct Monitor {
     class_means: Vec<[f64; 2]>,
     bound: f64,
     hold: u32,
+    period_s: f64,
     last: Option<Diagnosis>,
     last_motor_time_s: f64,
     reported_for: u64,
@@ -165,8 +166,16 @@ fn percentiles(h: &Histogram<u64>) -> Percentiles {
 }
 
 impl Monitor {
-    /// A monitor for `model` on `instance`.
-    pub fn new(instance: &str, model: &Model, bound: f64, hold: u32, span_s: u32) -> Self {
+    /// A monitor for `model` on `instance`, whose frame period (one
+    /// estimate each) is `period_ms`.
+    pub fn new(
+        instance: &str,
+        model: &Model,
+        bound: f64,
+        hold: u32,
+        period_ms: u8,
+        span_s: u32,
+    ) -> Self {
         let features = model.features().to_vec();
         let class_means = (0..model.n_classes())
             .map(|i| {
@@ -184,6 +193,7 @@ impl Monitor {
             class_means,
             bound,
             hold,
+            period_s: f64::from(period_ms) / 1000.0,
             last: None,
             last_motor_time_s: f64::NAN,
             reported_for: 0,
@@ -276,6 +286,7 @@ impl Monitor {
             ],
             bound: self.bound,
             hold: self.hold,
+            period_s: self.period_s,
             last: self.last,
             last_motor_time_s: self.last_motor_time_s,
             reported_for: self.reported_for,
@@ -310,6 +321,8 @@ pub struct View {
     pub bound: f64,
     /// Hysteresis hold.
     pub hold: u32,
+    /// The frame period \[s\]: one estimate each.
+    pub period_s: f64,
     /// The last diagnosis.
     pub last: Option<Diagnosis>,
     /// Its motor time \[s\], NaN if unknown.
@@ -365,7 +378,7 @@ impl View {
                     d.motor.r_ohm,
                     d.motor.ke_v_per_rpm,
                     r2,
-                    change_text(d)
+                    change_text(d, self.period_s)
                 );
                 if self.last_motor_time_s.is_finite() {
                     let _ = write!(s, " t {:.1} s", self.last_motor_time_s);
@@ -393,16 +406,13 @@ impl View {
 }
 
 /// The change state and how sure the estimate is, in words: `change 12.3 s
-/// ago (#3), level 0.05/0.01 | sd 0.0021 0.0150 | I 0.62 A T 33 °C`.
-pub fn change_text(d: &Diagnosis) -> String {
+/// ago (#3), level 0.05/0.01 | sd 0.0021 0.0150 | I 0.62 A T 33 °C`, at one
+/// estimate per `period_s`.
+pub fn change_text(d: &Diagnosis, period_s: f64) -> String {
     let since = if d.motor.since_change == u64::MAX {
         "no change yet".to_owned()
     } else {
-        format!(
-            "change {:.1} s ago (#{})",
-            d.motor.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S,
-            d.changes
-        )
+        format!("change {:.1} s ago (#{})", d.motor.since_change as f64 * period_s, d.changes)
     };
     let mut s = format!(
         "{since}, level {:.2}/{:.2} | sd {:.4}",
@@ -449,7 +459,7 @@ mod tests {
     #[test]
     fn plain_line_names_class_and_posteriors() {
         let model = Model::paper();
-        let mut sut = Monitor::new("motor0", &model, 10.828, 50, 60);
+        let mut sut = Monitor::new("motor0", &model, 10.828, 50, 20, 60);
         let mut d = Diagnosis {
             n_classes: 5,
             reported_class: 3,

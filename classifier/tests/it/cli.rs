@@ -109,3 +109,30 @@ fn unknown_config_key_is_one_line() {
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(stderr.contains("[classifier]") && stderr.contains("hold"), "{stderr}");
 }
+
+#[test]
+fn a_bad_flag_value_is_one_line_naming_the_flag_and_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args(["--hold", "0", "--state-dir"])
+        .arg(dir.path())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.starts_with("classifier: flag --hold: [classifier] hold_estimates = 0:"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_usage_error_is_one_line_and_exit_2() {
+    let out = bin().arg("--holdd").stdin(Stdio::null()).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.starts_with("classifier: "), "{stderr}");
+}

@@ -4,9 +4,8 @@
 use std::path::Path;
 
 use classifier::model::PAPER_TABLE4_R;
-use classifier::{
-    Classifier, ClassifierConfig, Outputs, Overrides, ScreenMode, Settings, WarmState,
-};
+use classifier::{Classifier, Outputs, Settings, WarmState};
+use runtime::args::{ClassifierArgs, Common, Screen};
 use shared::{
     CLASS_NONE, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, IpcError, LinkHealth,
     Stamps, Stats,
@@ -43,13 +42,14 @@ impl Outputs for Recorder {
 }
 
 fn settings(dir: &Path, instance: &str, hold: u32) -> Settings {
-    let o = Overrides {
+    let args = ClassifierArgs {
+        common: Common::for_instance(instance),
         model: Some("paper".into()),
-        screen: Some(ScreenMode::Off),
+        screen: Some(Screen::Off),
         hold: Some(hold),
-        ..Overrides::default()
+        ..ClassifierArgs::default()
     };
-    Settings::resolve(instance, &ClassifierConfig::default(), None, &o, dir).unwrap()
+    classifier::resolve(&runtime::ConfigFile::empty(), &args, dir).unwrap()
 }
 
 /// Estimate `seq` of R̂ `r`, sampled at `sample_ns`, through the pipeline's
@@ -111,7 +111,7 @@ fn sequence_gaps_and_restarts_are_counted() {
 fn no_estimates_for_the_stale_time_publish_a_stale_heartbeat() {
     let dir = tempfile::tempdir().unwrap();
     let mut s = settings(dir.path(), &unique_instance(), 1);
-    s.stale_after_ms = 2000;
+    s.config.stale_after_ms = 2000;
     let t0 = shared::monotonic_ns();
     let mut sut = Classifier::new(&s, Recorder::default(), None, t0).unwrap();
     sut.on_estimate(&estimate(0, mean(1), t0), t0 + 100 * MS);

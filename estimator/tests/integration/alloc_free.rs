@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use estimator::{ModelSettings, MotorEstimator, RlsSettings};
+use estimator::{MotorEstimator, Settings};
 use fdi_testkit::alloc_count::{Counting, allocations_in};
 use shared::{Estimate, Frame};
 
@@ -14,7 +14,7 @@ static ALLOC: Counting = Counting;
 
 #[test]
 fn frame_to_estimate_allocates_nothing() {
-    let mut sut = MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap();
+    let mut sut = MotorEstimator::new(Settings::default()).unwrap();
     // the checkpoint writer's buffer, sized as the writer thread sizes it
     let mut text = String::with_capacity(1024);
     let id = estimator::Identity::new("motor0", 24.0, &shared::Scaling::default());
@@ -90,7 +90,7 @@ impl estimator::FrameSource for Synthetic {
 #[test]
 fn the_live_steps_allocate_nothing() {
     const MS: u64 = 1_000_000;
-    let est = MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap();
+    let est = MotorEstimator::new(Settings::default()).unwrap();
     let settings = estimator::SessionSettings {
         deadline: Duration::from_millis(30),
         checkpoint_interval: Some(Duration::from_millis(100)),
@@ -140,7 +140,7 @@ fn the_iceoryx2_frame_path_allocates_only_iceoryx2s_loan() {
     let acquisition =
         Outlet::<Frame>::open(&node, &instance, topic::FRAMES, Delivery::RealTime).unwrap();
     let classifier = Inlet::<Estimate>::open(&node, &instance, topic::ESTIMATES).unwrap();
-    let mut sut = MotorEstimator::new(RlsSettings::default(), ModelSettings::default()).unwrap();
+    let mut sut = MotorEstimator::new(Settings::default()).unwrap();
     let estimator_side = |sut: &mut MotorEstimator| {
         frames.drain_events().unwrap();
         while let Some(sample) = frames.receive().unwrap() {

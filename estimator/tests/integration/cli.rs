@@ -92,6 +92,16 @@ fn bad_config_is_one_line_and_exits_non_zero() {
     let (code, stderr) = run(&["--config", cfg.to_str().unwrap(), "--instance", "est-cfg-x"]);
     assert_ne!(code, 0);
     assert!(stderr.contains("forgetting factor 1.5"), "{stderr}");
+
+    // the period is [link]'s: a different [estimator] one is refused, naming both
+    std::fs::write(&cfg, "[link]\nperiod_ms = 20\n[estimator]\nperiod_ms = 10\n").unwrap();
+    let (code, stderr) = run(&["--config", cfg.to_str().unwrap(), "--instance", "est-cfg-x"]);
+    assert_ne!(code, 0);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("[estimator] period_ms = 10 differs from [link] period_ms = 20"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -8,8 +8,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
 use estimator::{
-    BATCH, Batch, Checkpoint, CheckpointError, FrameSource, ModelSettings, MotorEstimator, Outputs,
-    RlsSettings, Session, SessionSettings, THROTTLE_NS,
+    BATCH, Batch, Checkpoint, CheckpointError, FrameSource, MotorEstimator, MotorSettings, Outputs,
+    RlsSettings, Session, SessionSettings, Settings, THROTTLE_NS,
 };
 use shared::{Estimate, Frame, Stamps};
 
@@ -74,8 +74,8 @@ impl FrameSource for Queue {
 
 fn estimator() -> MotorEstimator {
     // the synthetic motor does not heat
-    let model = ModelSettings { thermal: None, ..ModelSettings::default() };
-    MotorEstimator::new(RlsSettings::default(), model).unwrap()
+    let motor = MotorSettings { thermal_model: false, ..MotorSettings::default() };
+    MotorEstimator::new(Settings { motor, ..Settings::default() }).unwrap()
 }
 
 /// A session at t = 0 with checkpoints every [`INTERVAL`].

@@ -47,9 +47,10 @@ pub trait Table: Serialize + DeserializeOwned + Default + JsonSchema {
     /// Its name in the file: `"link"` for `[link]`.
     const NAME: &'static str;
 
-    /// Checks the values together. The error names the key and what to
-    /// give instead (`period_ms = 0: give 1–255`); the resolver adds the
-    /// table and the file.
+    /// Checks the values together. The error starts with the key and says
+    /// what to give instead (`period_ms = 0: give 1–255`); the resolver
+    /// adds the table and the layer that set that key (or, for a message
+    /// that does not start with a key, the last layer with the table).
     fn validate(&self) -> Result<(), String> {
         Ok(())
     }
@@ -254,12 +255,15 @@ fn lookup<'a>(t: &'a toml::Table, path: &[&str]) -> Option<&'a toml::Value> {
     if rest.is_empty() { Some(v) } else { lookup(v.as_table()?, rest) }
 }
 
+/// A plant file's motors, and the `[[motor]]` of the instance as tables.
+type Plant = (Vec<PlantMotor>, Option<toml::Table>);
+
 /// The plant file's motors, and the `[[motor]]` of `instance` as tables.
 fn take_plant(
     root: &mut toml::Table,
     path: &Path,
     instance: Option<&str>,
-) -> Result<Option<(Vec<PlantMotor>, Option<toml::Table>)>, ConfigError> {
+) -> Result<Option<Plant>, ConfigError> {
     let Some(toml::Value::Array(motors)) = root.get("motor") else {
         return Ok(None);
     };
@@ -474,8 +478,14 @@ impl ConfigFile {
             }
         }
         let t: T = self.table(T::NAME)?;
-        t.validate()
-            .map_err(|m| ConfigError::at(&self.last_with(T::NAME), format!("[{}] {m}", T::NAME)))?;
+        t.validate().map_err(|m| {
+            let key = m.split([' ', '=', ':', ',']).next().unwrap_or_default();
+            let origin = match self.origin_of(&[T::NAME, key]) {
+                Origin::Default => self.last_with(T::NAME),
+                o => o,
+            };
+            ConfigError::at(&origin, format!("[{}] {m}", T::NAME))
+        })?;
         Ok(t)
     }
 
@@ -838,6 +848,11 @@ rpm_per_count = 9.0
         c.set_flag("link", "baud", "fast", "--baud");
         let e = c.get::<Demo>().unwrap_err().to_string();
         assert!(e.starts_with("flag --baud: [link]:"), "{e}");
+        // a failed check names the layer that set the key, not a later one
+        let mut c = ConfigFile::parse(Path::new("a.toml"), "[link]\nperiod_ms = 0\n").unwrap();
+        c.set_flag("link", "baud", 9600, "--baud");
+        let e = c.get::<Demo>().unwrap_err().to_string();
+        assert_eq!(e, "config file a.toml: [link] period_ms = 0: give 1–255");
         let c = ConfigFile::empty();
         assert_eq!(c.get::<Demo>().unwrap(), Demo::default());
     }

@@ -241,6 +241,13 @@ impl TableDoc {
                     .and_then(Value::as_array)
                     .and_then(|e| e.first())
                     .and_then(json_to_toml);
+                // a sub-table's intro: the field's doc where it has one
+                let sub = sub.map(|mut t| {
+                    if !doc.is_empty() {
+                        t.doc = doc.clone();
+                    }
+                    t
+                });
                 KeyDoc { name: k, doc, default, example, sub }
             })
             .collect();

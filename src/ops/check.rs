@@ -9,12 +9,25 @@
 //! mount, a full disk). Real-time limits are those the units set
 //! (`LimitRTPRIO=`, `LimitMEMLOCK=`, with drop-ins) or, without units, the
 //! caller's own.
+//!
+//! Every member of the instance's plan ([`plan::members`]) is checked, its
+//! configuration resolved as the process resolves it at its start: acquisition
+//! (`[link]`, `[scaling]`, the serial port and its adapter), estimator,
+//! classifier (its model), and plant-link when `[mqtt] host` is set (`[mqtt]`,
+//! the files it names, its broker's name); then each one's real-time wishes
+//! against its limits, and its binary.
 
 use std::ffi::CString;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
+use acquisition::master::LinkConfig;
+use classifier::ClassifierConfig;
+use runtime::ConfigFile;
+use runtime::args::{Common, EstimatorArgs};
 use runtime::realtime::{Limits, Realtime};
+
+use crate::orchestra::plan::{self, ACQUISITION, CLASSIFIER, ESTIMATOR, PLANT_LINK, in_stop_order};
 
 /// How one check came out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -159,10 +172,6 @@ fn owner_text(meta: &std::fs::Metadata) -> String {
     format!("{user}:{group} {:04o}", meta.mode() & 0o7777)
 }
 
-/// The process units whose limits matter.
-const PROCESSES: [(&str, &str); 3] =
-    [("acquisition", "link"), ("estimator", "estimator"), ("classifier", "classifier")];
-
 /// `LimitRTPRIO=`, `LimitMEMLOCK=` and `User=` of one unit, with its drop-ins.
 #[derive(Debug, Clone, Default)]
 struct UnitSettings {
@@ -282,74 +291,179 @@ pub fn latency_verdict(
 /// Runs every check; the report is the findings in order.
 pub fn check(opts: &CheckOptions) -> Vec<Finding> {
     let mut out = Report::default();
-    let instance = opts.instance.as_str();
-    if let Err(e) = shared::ipc::validate_instance(instance) {
-        out.fail(e.to_string());
-        return out.0;
-    }
-
-    // The units, and from them the account and the limits.
-    let units_dir = opts.units_dir.clone().or_else(|| {
-        let d = PathBuf::from("/lib/systemd/system");
-        d.join("fdi-acquisition@.service").exists().then_some(d)
-    });
-    let units: Vec<(&str, &str, Option<UnitSettings>)> = PROCESSES
-        .iter()
-        .map(|&(p, t)| (p, t, units_dir.as_deref().and_then(|d| unit_settings(d, p, instance))))
-        .collect();
-    let account = match opts
-        .user
-        .clone()
-        .or_else(|| units.iter().find_map(|(_, _, u)| u.as_ref()?.user.clone()))
-    {
-        Some(name) => Account::named(&name),
-        None => Account::current(),
-    };
-    let account = match account {
-        Ok(a) => a,
-        Err(e) => {
-            out.fail(e);
-            return out.0;
+    if let Some(ctx) = Context::new(opts, &mut out) {
+        let c = configuration(&ctx, &mut out);
+        let port = opts.port.clone().or_else(|| c.link.as_ref().and_then(|l| l.port.clone()));
+        match &port {
+            None => out.fail(format!(
+                "serial port: none set; set port in [link] of {}/{}.toml to the adapter's /dev/serial/by-id/ name",
+                runtime::config::config_dir().display(),
+                ctx.instance
+            )),
+            Some(port) => check_port(&mut out, port, &ctx.instance, &ctx.account, c.link.as_ref()),
         }
-    };
-    match &units_dir {
-        Some(d) => out.note(format!(
-            "checking for user {} with the units in {}",
-            account.name,
-            d.display()
-        )),
-        None => out.note(format!(
-            "checking for user {} (no units installed: as fdi run would)",
-            account.name
-        )),
-    }
-
-    // Configuration.
-    let file = match runtime::config::load_for(instance, opts.config.as_deref()) {
-        Ok(f) => f,
-        Err(e) => {
-            out.fail(format!("{e}"));
-            return out.0;
+        check_realtime(&mut out, &c.realtime(&ctx), &ctx.account, &ctx.instance);
+        check_state_dir(&mut out, &ctx, opts.state_dir.as_deref());
+        check_shm(&mut out, &ctx.account);
+        if let Some(classifier) = &c.classifier {
+            check_model(&mut out, &ctx.file, classifier);
         }
-    };
-    let files: Vec<String> = file.files().map(|p| p.display().to_string()).collect();
-    if files.is_empty() {
-        out.note(format!(
+        if let Some(settings) = &c.plant_link {
+            check_plant_link(&mut out, settings);
+        }
+        check_binaries(&mut out, &ctx.members);
+        check_running(&mut out, &ctx.instance, &ctx.members);
+    }
+    out.0
+}
+
+/// What every check needs: the instance, the account it runs as, the
+/// units, its configuration and the members of its plan.
+#[derive(Debug)]
+struct Context {
+    instance: String,
+    account: Account,
+    /// Where the units are, if they are installed.
+    units_dir: Option<PathBuf>,
+    /// The unit of each FDI process (`None`: not installed).
+    units: Vec<(&'static str, Option<UnitSettings>)>,
+    file: ConfigFile,
+    /// The members of the instance's plan, in stop order (acquisition first).
+    members: Vec<&'static str>,
+}
+
+impl Context {
+    /// The instance's name, units, account and configuration; `None` after
+    /// the FAIL line of the first that is missing (nothing else can be checked).
+    fn new(opts: &CheckOptions, out: &mut Report) -> Option<Self> {
+        let instance = opts.instance.as_str();
+        if let Err(e) = shared::ipc::validate_instance(instance) {
+            out.fail(e.to_string());
+            return None;
+        }
+        // The units, and from them the account and the limits.
+        let units_dir = opts.units_dir.clone().or_else(|| {
+            let d = PathBuf::from("/lib/systemd/system");
+            d.join("fdi-acquisition@.service").exists().then_some(d)
+        });
+        let unit = |p| units_dir.as_deref().and_then(|d| unit_settings(d, p, instance));
+        let units: Vec<_> = FDI_PROCESSES.iter().map(|&p| (p, unit(p))).collect();
+        let user =
+            opts.user.clone().or_else(|| units.iter().find_map(|(_, u)| u.as_ref()?.user.clone()));
+        let account = match user.map_or_else(Account::current, |name| Account::named(&name)) {
+            Ok(a) => a,
+            Err(e) => {
+                out.fail(e);
+                return None;
+            }
+        };
+        match &units_dir {
+            Some(d) => out.note(format!(
+                "checking for user {} with the units in {}",
+                account.name,
+                d.display()
+            )),
+            None => out.note(format!(
+                "checking for user {} (no units installed: as fdi run would)",
+                account.name
+            )),
+        }
+        let file = match runtime::config::load_for(instance, opts.config.as_deref()) {
+            Ok(f) => f,
+            Err(e) => {
+                out.fail(format!("{e}"));
+                return None;
+            }
+        };
+        if file.files().next().is_none() {
+            out.note(format!(
                 "configuration: no file (looked for {0}/fdi.toml and {0}/{instance}.toml): every setting at its default",
                 runtime::config::config_dir().display()
-            ),
-        );
+            ));
+        }
+        let members = in_stop_order(&plan::members(&file, false));
+        Some(Self { instance: instance.to_owned(), account, units_dir, units, file, members })
     }
-    let link: Option<acquisition::master::LinkConfig> = match file.table("link") {
-        Ok(l) => match acquisition::master::LinkConfig::validate(&l) {
+
+    fn unit(&self, member: &str) -> Option<&UnitSettings> {
+        self.units.iter().find(|(m, _)| *m == member).and_then(|(_, u)| u.as_ref())
+    }
+}
+
+/// The members every instance has, in stop order: their units give the account.
+const FDI_PROCESSES: [&str; 3] = [ACQUISITION, ESTIMATOR, CLASSIFIER];
+
+/// Each member's configuration, resolved as the process resolves it at its
+/// start; `None` where it cannot be (a FAIL line says why).
+#[derive(Debug, Default)]
+struct Configured {
+    link: Option<LinkConfig>,
+    estimator: Option<estimator::RunOptions>,
+    classifier: Option<ClassifierConfig>,
+    plant_link: Option<plant_link::Settings>,
+}
+
+impl Configured {
+    /// Each member's `realtime` table, named as in the configuration, with its unit.
+    fn realtime<'a>(
+        &self,
+        ctx: &'a Context,
+    ) -> Vec<(&'static str, &'static str, Realtime, Option<&'a UnitSettings>)> {
+        ctx.members
+            .iter()
+            .filter_map(|&m| {
+                let (table, rt) = match m {
+                    ACQUISITION => ("link", self.link.as_ref()?.realtime),
+                    ESTIMATOR => ("estimator", self.estimator.as_ref()?.realtime),
+                    CLASSIFIER => ("classifier", self.classifier.as_ref()?.realtime),
+                    _ => return None,
+                };
+                Some((m, table, rt, ctx.unit(m)))
+            })
+            .collect()
+    }
+}
+
+/// The configuration section: each member's tables, then `[storage]`; one
+/// OK line when every file read is valid.
+fn configuration(ctx: &Context, out: &mut Report) -> Configured {
+    let mut fails = Vec::new();
+    let mut c = Configured::default();
+    for &m in &ctx.members {
+        match m {
+            ACQUISITION => c.link = acquisition_config(&ctx.file, &mut fails),
+            ESTIMATOR => c.estimator = estimator_config(&ctx.instance, &ctx.file, &mut fails),
+            CLASSIFIER => c.classifier = classifier_config(&ctx.file, &mut fails),
+            PLANT_LINK => c.plant_link = plant_link_config(&ctx.instance, &ctx.file, &mut fails),
+            _ => {}
+        }
+    }
+    if let Err(e) = ctx.file.storage() {
+        fails.push(format!("configuration: {e}"));
+    }
+    let ok = fails.is_empty();
+    for f in fails {
+        out.fail(f);
+    }
+    let files: Vec<String> = ctx.file.files().map(|p| p.display().to_string()).collect();
+    if ok && !files.is_empty() {
+        out.ok(format!("configuration: {} read and valid", files.join(", ")));
+    }
+    c
+}
+
+/// acquisition's `[link]` and `[scaling]`; the link even when the scaling fails.
+fn acquisition_config(file: &ConfigFile, fails: &mut Vec<String>) -> Option<LinkConfig> {
+    let link = match file.table::<LinkConfig>("link") {
+        Ok(l) => match LinkConfig::validate(&l) {
             Ok(()) => Some(l),
             Err(e) => {
-                out.fail(format!("configuration: {e}"));
+                fails.push(format!("configuration: {e}"));
                 None
             }
         },
         Err(e) => {
-            out.fail(e.to_string());
+            fails.push(e.to_string());
             None
         }
     };
@@ -357,122 +471,128 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
         .table::<shared::Scaling>("scaling")
         .map_err(|e| e.to_string())
         .and_then(|s| s.validate().map_err(|e| e.to_string()));
-    let estimator = estimator::Config::from_file(&file)
-        .map_err(|e| e.to_string())
-        .and_then(|c| c.validate().map(|()| c).map_err(|e| e.to_string()));
-    let classifier: Result<classifier::ClassifierConfig, String> = file
-        .table("classifier")
-        .map_err(|e| e.to_string())
-        .and_then(|c: classifier::ClassifierConfig| {
-            c.realtime.validate("classifier.realtime").map(|()| c).map_err(|e| e.to_string())
-        });
-    let storage = file.storage();
-    let mut config_ok = link.is_some();
-    for r in [
-        scaling.err(),
-        estimator.as_ref().err().cloned(),
-        classifier.as_ref().err().cloned(),
-        storage.as_ref().err().map(|e| e.to_string()),
-    ]
-    .into_iter()
-    .flatten()
-    {
-        out.fail(format!("configuration: {r}"));
-        config_ok = false;
+    if let Err(e) = scaling {
+        fails.push(format!("configuration: {e}"));
     }
-    if config_ok && !files.is_empty() {
-        out.ok(format!("configuration: {} read and valid", files.join(", ")));
+    link
+}
+
+/// The estimator's tables, as its process resolves them.
+fn estimator_config(
+    instance: &str,
+    file: &ConfigFile,
+    fails: &mut Vec<String>,
+) -> Option<estimator::RunOptions> {
+    let args = EstimatorArgs { common: Common::for_instance(instance), ..EstimatorArgs::default() };
+    // The state directory is only joined to the checkpoint's name here.
+    estimator::resolve(file, &args, Path::new(""))
+        .map_err(|e| fails.push(format!("configuration: {e}")))
+        .ok()
+}
+
+/// `[classifier]`.
+fn classifier_config(file: &ConfigFile, fails: &mut Vec<String>) -> Option<ClassifierConfig> {
+    let c = file.table("classifier").map_err(|e| e.to_string()).and_then(|c: ClassifierConfig| {
+        c.realtime.validate("classifier.realtime").map(|()| c).map_err(|e| e.to_string())
+    });
+    c.map_err(|e| fails.push(format!("configuration: {e}"))).ok()
+}
+
+/// plant-link's `[mqtt]`, as its process resolves it.
+fn plant_link_config(
+    instance: &str,
+    file: &ConfigFile,
+    fails: &mut Vec<String>,
+) -> Option<plant_link::Settings> {
+    plant_link::resolve(file, instance)
+        .map_err(|e| fails.push(format!("configuration: {e}")))
+        .ok()
+        .flatten()
+}
+
+/// The classifier's model loads (a relative path is relative to the last
+/// config file read, as the classifier takes it).
+fn check_model(out: &mut Report, file: &ConfigFile, c: &ClassifierConfig) {
+    let source = match file.files().last().and_then(Path::parent) {
+        Some(d)
+            if !classifier::Model::is_builtin(&c.model) && Path::new(&c.model).is_relative() =>
+        {
+            d.join(&c.model).display().to_string()
+        }
+        _ => c.model.clone(),
+    };
+    match classifier::Model::open(&source) {
+        Ok(m) => out.ok(format!("model {source}: loads ({} classes)", m.n_classes())),
+        Err(e) => out.fail(format!("model: {e}")),
     }
+}
 
-    // The serial port.
-    let port = opts.port.clone().or_else(|| link.as_ref().and_then(|l| l.port.clone()));
-    match &port {
-        None => out.fail(format!(
-                "serial port: none set; set port in [link] of {}/{instance}.toml to the adapter's /dev/serial/by-id/ name",
-                runtime::config::config_dir().display()
-            ),
-        ),
-        Some(port) => check_port(&mut out, port, instance, &account, link.as_ref()),
+/// plant-link's files (TLS, password) read and its broker's name resolved,
+/// as it does at its start.
+fn check_plant_link(out: &mut Report, s: &plant_link::Settings) {
+    let security = match s.security {
+        plant_link::Security::Plain => "plain TCP",
+        plant_link::Security::Tls { .. } => "TLS",
+    };
+    match plant_link::Connect::prepare(s) {
+        Ok(c) => out.ok(format!(
+            "plant link: broker {} ({security}): its files read, its host resolves",
+            c.address
+        )),
+        Err(e) => out.fail(format!("plant link: {e}")),
     }
+}
 
-    // Real-time wishes against the limits the processes will have.
-    let rts: Vec<(&str, &str, Realtime, Option<UnitSettings>)> = units
-        .iter()
-        .filter_map(|(p, t, u)| {
-            let rt = match *t {
-                "link" => link.as_ref().map(|l| l.realtime),
-                "estimator" => estimator.as_ref().ok().map(|c| c.estimator.realtime),
-                _ => classifier.as_ref().ok().map(|c| c.realtime),
-            }?;
-            Some((*p, *t, rt, u.clone()))
-        })
-        .collect();
-    check_realtime(&mut out, &rts, &account, instance);
-
-    // State directory.
-    let state_dir = match &opts.state_dir {
-        Some(d) => Ok(std::path::absolute(d).unwrap_or_else(|_| d.clone())),
-        None if units_dir.is_some() => Ok(PathBuf::from("/var/lib/fdi").join(instance)),
-        None => runtime::state::default_dir(instance).map_err(|e| e.to_string()),
+/// The state directory the account must create and write.
+fn check_state_dir(out: &mut Report, ctx: &Context, given: Option<&Path>) {
+    let systemd = ctx.units_dir.is_some();
+    let state_dir = match given {
+        Some(d) => Ok(std::path::absolute(d).unwrap_or_else(|_| d.to_owned())),
+        None if systemd => Ok(PathBuf::from("/var/lib/fdi").join(&ctx.instance)),
+        None => runtime::state::default_dir(&ctx.instance).map_err(|e| e.to_string()),
     };
     match state_dir {
         Err(e) => out.fail(format!("state directory: {e}")),
-        Ok(dir) => check_dir(&mut out, "state directory", &dir, &account, units_dir.is_some()),
+        Ok(dir) => check_dir(out, "state directory", &dir, &ctx.account, systemd),
     }
+}
 
-    // Shared memory.
-    check_shm(&mut out, &account);
-
-    // The model.
-    if let Ok(c) = &classifier {
-        let source = match file.files().last().and_then(Path::parent) {
-            Some(d)
-                if !classifier::Model::is_builtin(&c.model)
-                    && Path::new(&c.model).is_relative() =>
-            {
-                d.join(&c.model).display().to_string()
-            }
-            _ => c.model.clone(),
-        };
-        match classifier::Model::open(&source) {
-            Ok(m) => out.ok(format!("model {source}: loads ({} classes)", m.n_classes())),
-            Err(e) => out.fail(format!("model: {e}")),
-        }
-    }
-
-    // The binaries, beside this one (as installed; nothing is built here).
+/// Every member's binary, beside this one (as installed; nothing is built here).
+fn check_binaries(out: &mut Report, members: &[&str]) {
     let dir = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_owned));
-    let missing: Vec<&str> = ["acquisition", "estimator", "classifier"]
-        .into_iter()
+    let missing: Vec<&str> = members
+        .iter()
+        .copied()
         .filter(|b| !dir.as_ref().is_some_and(|d| d.join(b).is_file()))
         .collect();
     let shown = dir.as_ref().map_or_else(|| "?".into(), |d| d.display().to_string());
     if missing.is_empty() {
-        out.ok(format!("binaries: acquisition, estimator, classifier in {shown}"));
+        out.ok(format!("binaries: {} in {shown}", members.join(", ")));
     } else {
         out.fail(format!(
-                "binaries: {} missing in {shown}; install the package (or all binaries in one directory)",
-                missing.join(", ")
-            ),
-        );
+            "binaries: {} missing in {shown}; install the package (or all binaries in one directory)",
+            missing.join(", ")
+        ));
     }
+}
 
-    // Is it running?
-    let running: Vec<String> = ["acquisition", "estimator", "classifier", "fdi"]
+/// Whether the instance runs: who holds its members' locks and the launcher's.
+fn check_running(out: &mut Report, instance: &str, members: &[&str]) {
+    let running: Vec<String> = members
         .iter()
+        .chain(&["fdi"])
         .filter_map(|p| runtime::InstanceLock::holder(instance, p))
         .collect();
     if !running.is_empty() {
         out.note(format!("instance {instance} is running: {}", running.join(", ")));
     }
-    out.0
 }
 
 /// Each `realtime` table asked for, against the limits its process will
 /// have: the unit's, or the caller's when no unit is installed.
 fn check_realtime(
     out: &mut Report,
-    wishes: &[(&str, &str, Realtime, Option<UnitSettings>)],
+    wishes: &[(&str, &str, Realtime, Option<&UnitSettings>)],
     account: &Account,
     instance: &str,
 ) {
@@ -540,7 +660,7 @@ fn check_port(
     port: &str,
     instance: &str,
     account: &Account,
-    link: Option<&acquisition::master::LinkConfig>,
+    link: Option<&LinkConfig>,
 ) {
     let path = Path::new(port);
     let meta = match std::fs::metadata(path) {
@@ -750,5 +870,58 @@ mod tests {
         assert_eq!(parse_limit("95"), Some(95));
         assert_eq!(parse_limit("64M"), Some(64 << 20));
         assert_eq!(parse_limit("8K:16K"), Some(8 << 10));
+    }
+
+    fn context(text: &str) -> Context {
+        let file = ConfigFile::parse(Path::new("/etc/fdi/motor0.toml"), text).unwrap();
+        Context {
+            instance: "motor0".into(),
+            account: Account::current().unwrap(),
+            units_dir: None,
+            units: Vec::new(),
+            members: in_stop_order(&plan::members(&file, false)),
+            file,
+        }
+    }
+
+    #[test]
+    fn every_member_of_the_plan_is_checked_the_plant_link_when_a_broker_is_set() {
+        let sut = context("");
+        let mut out = Report::default();
+        let c = configuration(&sut, &mut out);
+        assert_eq!(sut.members, [ACQUISITION, ESTIMATOR, CLASSIFIER]);
+        assert!(c.link.is_some() && c.estimator.is_some() && c.classifier.is_some());
+        assert!(c.plant_link.is_none());
+        let tables: Vec<_> = c.realtime(&sut).iter().map(|w| (w.0, w.1)).collect();
+        assert_eq!(
+            tables,
+            [(ACQUISITION, "link"), (ESTIMATOR, "estimator"), (CLASSIFIER, "classifier")]
+        );
+
+        let sut = context("[mqtt]\nhost = \"localhost\"\nplain = true\n");
+        let mut out = Report::default();
+        let c = configuration(&sut, &mut out);
+        assert_eq!(sut.members, [ACQUISITION, ESTIMATOR, CLASSIFIER, PLANT_LINK]);
+        assert_eq!(
+            c.plant_link.as_ref().map(|s| (s.host.as_str(), s.port)),
+            Some(("localhost", 1883))
+        );
+        assert!(out.0.iter().all(|f| f.verdict != Verdict::Fail), "{:?}", out.0);
+        assert_eq!(c.realtime(&sut).len(), 3, "plant-link has no real-time table");
+    }
+
+    #[test]
+    fn a_broken_mqtt_table_is_a_configuration_failure() {
+        let sut = context("[mqtt]\nhost = \"localhost\"\nbogus = 1\n");
+        let mut out = Report::default();
+        let c = configuration(&sut, &mut out);
+        assert!(c.plant_link.is_none());
+        let fails: Vec<_> = out.0.iter().filter(|f| f.verdict == Verdict::Fail).collect();
+        assert_eq!(fails.len(), 1, "{fails:?}");
+        assert!(
+            fails[0].line.starts_with("configuration: ") && fails[0].line.contains("bogus"),
+            "{}",
+            fails[0].line
+        );
     }
 }

@@ -82,11 +82,9 @@ pub struct Proc {
     args: Vec<String>,
     out: Stdout,
     log: LogSpec,
-    /// `None` until it is first started ([`Proc::prepare`]).
+    /// `None` until it is first started ([`Proc::launch`]).
     child: Option<Child>,
     status: Option<ExitStatus>,
-    /// Times it was started again after its first start.
-    pub restarts: u32,
 }
 
 fn copy_stderr(name: &'static str, err: ChildStderr, spec: &LogSpec) -> anyhow::Result<()> {
@@ -185,14 +183,14 @@ fn spawn(
 impl Proc {
     /// A process that will run `bin` with `args` once [`Proc::launch`]ed;
     /// stderr goes to the log `log`, stdout as `out` says.
-    pub fn prepare(
+    fn prepare(
         name: &'static str,
         bin: &Path,
         args: Vec<String>,
         out: Stdout,
         log: LogSpec,
     ) -> Self {
-        Self { name, bin: bin.to_owned(), args, out, log, child: None, status: None, restarts: 0 }
+        Self { name, bin: bin.to_owned(), args, out, log, child: None, status: None }
     }
 
     /// The process that `args` describe, from `bins` (the typed command
@@ -207,45 +205,12 @@ impl Proc {
         Self::prepare(A::BINARY, &bins.join(A::BINARY), argv, out, log)
     }
 
-    /// Starts `bin` with `args` at once ([`Proc::prepare`], then [`Proc::launch`]).
-    pub fn start(
-        name: &'static str,
-        bin: &Path,
-        args: Vec<String>,
-        out: Stdout,
-        log: LogSpec,
-    ) -> anyhow::Result<Self> {
-        let mut p = Self::prepare(name, bin, args, out, log);
-        p.launch()?;
-        Ok(p)
-    }
-
-    /// Starts the process that `args` describe at once.
-    pub fn start_typed<A: runtime::args::ProcessArgs>(
-        bins: &Path,
-        args: &A,
-        out: Stdout,
-        log: LogSpec,
-    ) -> anyhow::Result<Self> {
-        let mut p = Self::prepare_typed(bins, args, out, log);
-        p.launch()?;
-        Ok(p)
-    }
-
     /// Starts it: the first time, or again with the same arguments after
-    /// it exited (then it counts as a restart).
+    /// it exited.
     pub fn launch(&mut self) -> anyhow::Result<()> {
-        let child = spawn(self.name, &self.bin, &self.args, self.out, &self.log)?;
-        if self.child.replace(child).is_some() {
-            self.restarts += 1;
-        }
+        self.child = Some(spawn(self.name, &self.bin, &self.args, self.out, &self.log)?);
         self.status = None;
         Ok(())
-    }
-
-    /// Starts it again with the same arguments (after it exited).
-    pub fn restart(&mut self) -> anyhow::Result<()> {
-        self.launch()
     }
 
     /// Its log file.
@@ -357,7 +322,7 @@ pub fn usage(pid: u32) -> Option<(Duration, u64)> {
 }
 
 /// A `kB` field of `/proc/<pid>/status` (e.g. `VmRSS:`).
-pub fn status_kb(pid: u32, field: &str) -> Option<u64> {
+fn status_kb(pid: u32, field: &str) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     status.lines().find(|l| l.starts_with(field))?.split_whitespace().nth(1)?.parse().ok()
 }
@@ -466,15 +431,16 @@ impl Backoff {
 
 /// Sends SIGTERM to every process of `procs` that still runs, then waits
 /// up to `grace` for all of them together, then SIGKILLs the rest.
-pub fn stop_all(procs: &mut [&mut Proc], grace: Duration) {
+/// Returns how each ended, in the order of `procs`.
+pub fn stop_all(procs: &mut [&mut Proc], grace: Duration) -> Vec<ExitStatus> {
     for p in procs.iter() {
         if p.status.is_none() {
             p.signal(libc::SIGTERM);
         }
     }
     let end = shared::monotonic_ns() + grace.as_nanos() as u64;
-    for p in procs.iter_mut() {
-        let left = Duration::from_nanos(end.saturating_sub(shared::monotonic_ns()));
-        p.stop(left);
-    }
+    procs
+        .iter_mut()
+        .map(|p| p.stop(Duration::from_nanos(end.saturating_sub(shared::monotonic_ns()))))
+        .collect()
 }

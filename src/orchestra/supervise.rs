@@ -15,7 +15,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use crate::procs::{Backoff, Proc};
+use super::procs::{Backoff, Proc};
 
 /// A supervised process: something that can be started, and exit.
 pub trait Child {

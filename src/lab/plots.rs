@@ -14,9 +14,9 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
+use super::stream::{Bucket, PlotData};
+use super::timeline::Record;
 use crate::latency::{E2E, Latency, STAGES};
-use crate::report::Record;
-use crate::stream::{Bucket, PlotData};
 
 /// Table 4 of the paper on R: mean (Ω) and variance (Ω²) per class.
 use shared::paper::TABLE4_R as TABLE_4;

@@ -17,7 +17,7 @@
 //! The memory is set by the capacities ([`PlotData::with_capacity`]), not
 //! by the number of records.
 
-use crate::report::{Record, SETTLE_S};
+use super::timeline::{Record, SETTLE_S};
 
 /// Points of the downsampled series by default.
 pub const DEFAULT_POINTS: usize = 4096;

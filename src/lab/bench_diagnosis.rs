@@ -21,8 +21,11 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::report::Segment;
-use crate::system::{RunOptions, Screen, Source, run};
+use runtime::args::Screen;
+
+use super::demo::{Demo, DemoOptions, demo};
+use super::timeline::Segment;
+use crate::orchestra::run::{RunOptions, Source};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -145,7 +148,7 @@ fn one_run(
     seed: u64,
     config: &Path,
     instance: &str,
-) -> anyhow::Result<crate::system::RunResult> {
+) -> anyhow::Result<Demo> {
     std::fs::create_dir_all(dir)?;
     let scenario = dir.join("scenario.toml");
     std::fs::write(&scenario, scenario_text)?;
@@ -164,11 +167,10 @@ fn one_run(
         duration: None,
         log: None,
         period_ms: shared::protocol::DEFAULT_PERIOD_MS,
-        plots: false,
         lossless: true,
         supervise: false,
     };
-    run(&opts)
+    demo(&DemoOptions { run: opts, plots: false, files: false })
 }
 
 fn segment_of(segs: &[Segment], class: u32, previous: i32) -> Option<&Segment> {
@@ -201,9 +203,9 @@ pub fn run_bench(
                         b.before_s
                     );
                     let r = one_run(&dir, &text, seed, &config, &format!("bdiag-{pid}-{k}"))?;
-                    let seg = segment_of(&r.segments, to, from as i32).ok_or_else(|| {
-                        anyhow::anyhow!("{}: no diagnoses after the injection", dir.display())
-                    })?;
+                    let seg = segment_of(&r.outcome.watch.segments, to, from as i32).ok_or_else(
+                        || anyhow::anyhow!("{}: no diagnoses after the injection", dir.display()),
+                    )?;
                     let t = TransitionRun {
                         model: model.clone(),
                         from,
@@ -228,11 +230,12 @@ pub fn run_bench(
             let text =
                 format!("duration_s = {}\n[[fault]]\nat_s = 0.0\nclass = 0\n", b.hours * 3600.0);
             let r = one_run(&dir, &text, 1, &config, &format!("bdiag-{pid}-{k}"))?;
-            let seg = r
+            let seen = &r.outcome.watch;
+            let seg = seen
                 .segments
                 .first()
                 .ok_or_else(|| anyhow::anyhow!("{}: no diagnoses", dir.display()))?;
-            let changes = r.last_diagnosis.map_or(0, |d| d.changes);
+            let changes = seen.last_diagnosis.map_or(0, |d| d.changes);
             let f = FaultFreeRun {
                 model: model.clone(),
                 hours: b.hours,

@@ -1,0 +1,12 @@
+//! Operations: the tools an installer and an operator use beside the
+//! running instances.
+//!
+//! - [`check`]: everything an instance needs before it runs, one line each,
+//!   for every member of its plan (`fdi check`).
+//! - [`top`]: every instance running on this machine, one row per motor
+//!   (`fdi top`).
+//! - [`units`]: the systemd targets of a plant file (`fdi units`).
+
+pub mod check;
+pub mod top;
+pub mod units;
