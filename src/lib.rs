@@ -16,14 +16,15 @@
 //!   (a plant file).
 //! - [`lab`]: the system on board-sim, measured: the demo, the benchmarks,
 //!   the truth join, the timeline, the summaries and the plots.
-//! - [`ops`]: `fdi check`, `fdi top`, `fdi units`.
+//! - [`ops`]: `fdi check`, `fdi config`, `fdi top`, `fdi units`.
 //!
-//! `main.rs` parses the command line and dispatches to these.
+//! [`cli`] is the command line and its dispatch to these; `main.rs` only calls it.
 #![warn(missing_docs)]
 
 /// The latency histograms and their `.hlog` live in `runtime` (the classifier keeps them).
 pub use runtime::{hlog, latency};
 
+pub mod cli;
 pub mod lab;
 pub mod ops;
 pub mod orchestra;

@@ -146,15 +146,17 @@ pub struct BoardSimArgs {
     /// Send as fast as the reader takes frames instead of in real time.
     #[arg(long)]
     pub fast: bool,
-    /// Scenario: paper-1, paper-2, paper-3 or a TOML file.
-    #[arg(long, default_value = "paper-1")]
-    pub scenario: String,
-    /// Motor profile: paper or ideal.
-    #[arg(long, default_value = "paper")]
-    pub profile: String,
-    /// Seed of all randomness (same seed, same bytes).
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// Scenario: paper-1, paper-2, paper-3 or a TOML file (overrides
+    /// `[board_sim]` scenario).
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// Motor profile: paper or ideal (overrides `[board_sim]` profile).
+    #[arg(long)]
+    pub profile: Option<String>,
+    /// Seed of all randomness, same seed, same bytes (overrides
+    /// `[board_sim]` seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Instance name: the truth goes out on fdi/INSTANCE/truth.
     #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
     pub instance: String,
@@ -175,9 +177,9 @@ impl Default for BoardSimArgs {
             link: None,
             port: None,
             fast: false,
-            scenario: "paper-1".into(),
-            profile: "paper".into(),
-            seed: 1,
+            scenario: None,
+            profile: None,
+            seed: None,
             instance: shared::DEFAULT_INSTANCE.into(),
             no_truth: false,
             linger: 10.0,
@@ -304,9 +306,9 @@ impl ProcessArgs for BoardSimArgs {
         l.opt("link", self.link.clone())
             .opt("port", self.port.clone())
             .flag("fast", self.fast)
-            .opt("scenario", (self.scenario != d.scenario).then(|| self.scenario.clone()))
-            .opt("profile", (self.profile != d.profile).then(|| self.profile.clone()))
-            .opt("seed", (self.seed != d.seed).then(|| self.seed.to_string()))
+            .opt("scenario", self.scenario.clone())
+            .opt("profile", self.profile.clone())
+            .opt("seed", self.seed.map(|s| s.to_string()))
             .opt("instance", (self.instance != d.instance).then(|| self.instance.clone()))
             .flag("no-truth", self.no_truth)
             .opt("linger", (self.linger != d.linger).then(|| self.linger.to_string()))
@@ -370,8 +372,8 @@ mod tests {
         let b = BoardSimArgs {
             link: Some("/tmp/tty".into()),
             fast: true,
-            scenario: "paper-2".into(),
-            seed: 9,
+            scenario: Some("paper-2".into()),
+            seed: Some(9),
             instance: "pump-1".into(),
             linger: 30.0,
             duration: Some(12.5),

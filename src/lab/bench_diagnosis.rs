@@ -154,9 +154,9 @@ fn one_run(
     std::fs::write(&scenario, scenario_text)?;
     let opts = RunOptions {
         source: Source::Sim {
-            scenario: scenario.display().to_string(),
-            seed,
-            profile: "paper".into(),
+            scenario: Some(scenario.display().to_string()),
+            seed: Some(seed),
+            profile: None,
             fast: true,
         },
         instance: instance.to_owned(),

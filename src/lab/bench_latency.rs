@@ -69,8 +69,8 @@ pub struct MotorsBench {
     pub warmup_s: f64,
     /// The process binaries to measure; by default beside the launcher.
     pub bin_dir: Option<PathBuf>,
-    /// board-sim's scenario.
-    pub scenario: String,
+    /// board-sim's scenario; by default its own.
+    pub scenario: Option<String>,
     /// Instances are `PREFIX-m<k>`; by default `bench-<pid>`.
     pub prefix: Option<String>,
     /// The run's folder; by default `runs/bench-latency-N-TIME`.
@@ -126,7 +126,10 @@ fn fleet_options(b: &MotorsBench) -> anyhow::Result<(PathBuf, FleetOptions)> {
         storage: file.storage()?,
         lossless: false,
         duration: Some(b.duration_s),
-        sim: Some(SimBoards { scenario: b.scenario.clone(), seed: 1 }),
+        sim: Some(SimBoards {
+            scenario: b.scenario.clone(),
+            seed: acquisition::sim::BoardSimConfig::default().seed,
+        }),
         bin_dir: b.bin_dir.as_ref().map(std::path::absolute).transpose()?,
         warmup_s: b.warmup_s,
         period_ms: file.period_ms()?,

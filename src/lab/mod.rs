@@ -6,7 +6,8 @@
 //!   and the plot data ([`stream`]) in bounded memory.
 //! - [`plots`]: the PNG plots (the paper's Fig. 8 and 9, and the latency).
 //! - [`bench_diagnosis`]: isolation delays and false alarms, per model.
-//! - [`bench_latency`]: what the pipeline costs per frame, one motor or N.
+//! - [`bench_latency`]: what the pipeline costs per frame, one motor or N,
+//!   beside the machine's own floor ([`floor`]).
 //!
 //! The lab runs the instances through [`crate::orchestra`], with the same
 //! plan as a real motor plus its board-sim.
@@ -14,6 +15,7 @@
 pub mod bench_diagnosis;
 pub mod bench_latency;
 pub mod demo;
+pub mod floor;
 pub mod plots;
 pub mod stream;
 pub mod timeline;

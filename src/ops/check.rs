@@ -22,9 +22,9 @@ use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
 
 use acquisition::master::LinkConfig;
-use classifier::ClassifierConfig;
+use classifier::ModelError;
 use runtime::ConfigFile;
-use runtime::args::{Common, EstimatorArgs};
+use runtime::args::{ClassifierArgs, Common, EstimatorArgs};
 use runtime::realtime::{Limits, Realtime};
 
 use crate::orchestra::plan::{self, ACQUISITION, CLASSIFIER, ESTIMATOR, PLANT_LINK, in_stop_order};
@@ -305,9 +305,7 @@ pub fn check(opts: &CheckOptions) -> Vec<Finding> {
         check_realtime(&mut out, &c.realtime(&ctx), &ctx.account, &ctx.instance);
         check_state_dir(&mut out, &ctx, opts.state_dir.as_deref());
         check_shm(&mut out, &ctx.account);
-        if let Some(classifier) = &c.classifier {
-            check_model(&mut out, &ctx.file, classifier);
-        }
+        check_model(&mut out, &c.classifier);
         if let Some(settings) = &c.plant_link {
             check_plant_link(&mut out, settings);
         }
@@ -395,12 +393,18 @@ const FDI_PROCESSES: [&str; 3] = [ACQUISITION, ESTIMATOR, CLASSIFIER];
 
 /// Each member's configuration, resolved as the process resolves it at its
 /// start; `None` where it cannot be (a FAIL line says why).
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Configured {
     link: Option<LinkConfig>,
     estimator: Option<estimator::RunOptions>,
-    classifier: Option<ClassifierConfig>,
+    classifier: Result<classifier::Settings, Option<ModelError>>,
     plant_link: Option<plant_link::Settings>,
+}
+
+impl Default for Configured {
+    fn default() -> Self {
+        Self { link: None, estimator: None, classifier: Err(None), plant_link: None }
+    }
 }
 
 impl Configured {
@@ -415,7 +419,7 @@ impl Configured {
                 let (table, rt) = match m {
                     ACQUISITION => ("link", self.link.as_ref()?.realtime),
                     ESTIMATOR => ("estimator", self.estimator.as_ref()?.realtime),
-                    CLASSIFIER => ("classifier", self.classifier.as_ref()?.realtime),
+                    CLASSIFIER => ("classifier", self.classifier.as_ref().ok()?.config.realtime),
                     _ => return None,
                 };
                 Some((m, table, rt, ctx.unit(m)))
@@ -433,7 +437,7 @@ fn configuration(ctx: &Context, out: &mut Report) -> Configured {
         match m {
             ACQUISITION => c.link = acquisition_config(&ctx.file, &mut fails),
             ESTIMATOR => c.estimator = estimator_config(&ctx.instance, &ctx.file, &mut fails),
-            CLASSIFIER => c.classifier = classifier_config(&ctx.file, &mut fails),
+            CLASSIFIER => c.classifier = classifier_config(&ctx.instance, &ctx.file, &mut fails),
             PLANT_LINK => c.plant_link = plant_link_config(&ctx.instance, &ctx.file, &mut fails),
             _ => {}
         }
@@ -452,29 +456,14 @@ fn configuration(ctx: &Context, out: &mut Report) -> Configured {
     c
 }
 
-/// acquisition's `[link]` and `[scaling]`; the link even when the scaling fails.
+/// acquisition's `[link]` and `[scaling]`, through the resolver acquisition
+/// itself uses (`ConfigFile::get`); the link even when the scaling fails.
+/// The port is checked on its own (it may come from `--port`).
 fn acquisition_config(file: &ConfigFile, fails: &mut Vec<String>) -> Option<LinkConfig> {
-    let link = match file.table::<LinkConfig>("link") {
-        Ok(l) => match LinkConfig::validate(&l) {
-            Ok(()) => Some(l),
-            Err(e) => {
-                fails.push(format!("configuration: {e}"));
-                None
-            }
-        },
-        Err(e) => {
-            fails.push(e.to_string());
-            None
-        }
-    };
-    let scaling = file
-        .table::<shared::Scaling>("scaling")
-        .map_err(|e| e.to_string())
-        .and_then(|s| s.validate().map_err(|e| e.to_string()));
-    if let Err(e) = scaling {
+    if let Err(e) = file.get::<shared::Scaling>() {
         fails.push(format!("configuration: {e}"));
     }
-    link
+    file.get::<LinkConfig>().map_err(|e| fails.push(format!("configuration: {e}"))).ok()
 }
 
 /// The estimator's tables, as its process resolves them.
@@ -490,12 +479,22 @@ fn estimator_config(
         .ok()
 }
 
-/// `[classifier]`.
-fn classifier_config(file: &ConfigFile, fails: &mut Vec<String>) -> Option<ClassifierConfig> {
-    let c = file.table("classifier").map_err(|e| e.to_string()).and_then(|c: ClassifierConfig| {
-        c.realtime.validate("classifier.realtime").map(|()| c).map_err(|e| e.to_string())
-    });
-    c.map_err(|e| fails.push(format!("configuration: {e}"))).ok()
+/// The classifier's tables and its model, as its process resolves them
+/// (a model that does not load is its own FAIL line, in [`check_model`]).
+fn classifier_config(
+    instance: &str,
+    file: &ConfigFile,
+    fails: &mut Vec<String>,
+) -> Result<classifier::Settings, Option<ModelError>> {
+    let args = ClassifierArgs { common: Common::for_instance(instance), ..Default::default() };
+    // Nothing is written: the state directory only names the default log.
+    classifier::resolve(file, &args, Path::new("")).map_err(|e| match e {
+        classifier::SettingsError::Model(m) => Some(m),
+        other => {
+            fails.push(format!("configuration: {other}"));
+            None
+        }
+    })
 }
 
 /// plant-link's `[mqtt]`, as its process resolves it.
@@ -510,20 +509,15 @@ fn plant_link_config(
         .flatten()
 }
 
-/// The classifier's model loads (a relative path is relative to the last
-/// config file read, as the classifier takes it).
-fn check_model(out: &mut Report, file: &ConfigFile, c: &ClassifierConfig) {
-    let source = match file.files().last().and_then(Path::parent) {
-        Some(d)
-            if !classifier::Model::is_builtin(&c.model) && Path::new(&c.model).is_relative() =>
-        {
-            d.join(&c.model).display().to_string()
+/// The classifier's model loads, as the classifier resolved it (a relative
+/// path is relative to the last config file read).
+fn check_model(out: &mut Report, model: &Result<classifier::Settings, Option<ModelError>>) {
+    match model {
+        Ok(s) => {
+            out.ok(format!("model {}: loads ({} classes)", s.model.name(), s.model.n_classes()))
         }
-        _ => c.model.clone(),
-    };
-    match classifier::Model::open(&source) {
-        Ok(m) => out.ok(format!("model {source}: loads ({} classes)", m.n_classes())),
-        Err(e) => out.fail(format!("model: {e}")),
+        Err(Some(e)) => out.fail(format!("model: {e}")),
+        Err(None) => {}
     }
 }
 
@@ -890,7 +884,7 @@ mod tests {
         let mut out = Report::default();
         let c = configuration(&sut, &mut out);
         assert_eq!(sut.members, [ACQUISITION, ESTIMATOR, CLASSIFIER]);
-        assert!(c.link.is_some() && c.estimator.is_some() && c.classifier.is_some());
+        assert!(c.link.is_some() && c.estimator.is_some() && c.classifier.is_ok());
         assert!(c.plant_link.is_none());
         let tables: Vec<_> = c.realtime(&sut).iter().map(|w| (w.0, w.1)).collect();
         assert_eq!(

@@ -40,8 +40,8 @@ pub struct Motor {
 /// The board-sims of a benchmark: one per motor, in real time.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimBoards {
-    /// Scenario of every board.
-    pub scenario: String,
+    /// Scenario of every board; by default board-sim's (`[board_sim]`).
+    pub scenario: Option<String>,
     /// Seed of the first board; motor k has seed + k.
     pub seed: u64,
 }
@@ -80,7 +80,7 @@ impl FleetOptions {
                 link: Some(PathBuf::from(&motor.port)),
                 fast: self.lossless,
                 scenario: sim.scenario.clone(),
-                seed: sim.seed + index,
+                seed: Some(sim.seed + index),
                 instance: motor.instance.clone(),
                 no_truth: true,
                 // The scenario must outlast the benchmark.

@@ -36,12 +36,12 @@ pub type Node = iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>;
 pub enum Source {
     /// board-sim on a pseudo-terminal.
     Sim {
-        /// Scenario name or file.
-        scenario: String,
-        /// Seed.
-        seed: u64,
-        /// Motor profile.
-        profile: String,
+        /// Scenario name or file; by default board-sim's (`[board_sim]`).
+        scenario: Option<String>,
+        /// Seed; by default board-sim's.
+        seed: Option<u64>,
+        /// Motor profile; by default board-sim's.
+        profile: Option<String>,
         /// As fast as the pipeline takes frames (lossless).
         fast: bool,
     },
@@ -567,9 +567,9 @@ mod tests {
         let dir = Path::new("/tmp/run-demo");
         let opts = RunOptions {
             source: Source::Sim {
-                scenario: "paper-1".into(),
-                seed: 7,
-                profile: "paper".into(),
+                scenario: Some("paper-1".into()),
+                seed: Some(7),
+                profile: None,
                 fast: true,
             },
             instance: "demo-1".into(),
@@ -587,7 +587,7 @@ mod tests {
         assert!(spec.lossless, "a fast simulation is lossless");
         assert_eq!(spec.port, dir.join("tty").display().to_string());
         let board = spec.board.as_ref().unwrap();
-        assert_eq!((board.args.seed, board.on_exit), (7, OnExit::Fail));
+        assert_eq!((board.args.seed, board.on_exit), (Some(7), OnExit::Fail));
         assert_eq!(board.args.link.as_deref(), Some(dir.join("tty").as_path()));
         assert!(spec.launcher_reads_frames && spec.record_frames);
         assert_eq!(spec.on_exit, OnExit::Fail);

@@ -4,6 +4,7 @@
 
 mod acquisition;
 mod board_sim;
+mod config;
 mod diagnosis;
 mod install;
 mod line;

@@ -405,55 +405,19 @@ fn tables(text: &str) -> Tables {
     out
 }
 
-/// The `pub` fields (name, type) of `pub struct NAME` in `file`.
-fn struct_fields(file: &str, name: &str) -> Vec<(String, String)> {
-    let src = std::fs::read_to_string(repo_root().join(file)).unwrap();
-    let start =
-        src.find(&format!("pub struct {name} {{")).unwrap_or_else(|| panic!("{name} in {file}"));
-    let body = &src[start..start + src[start..].find("\n}").unwrap()];
-    body.lines()
-        .filter_map(|l| {
-            let (k, t) = l.trim().strip_prefix("pub ")?.split_once(": ")?;
-            Some((k.to_owned(), t.trim_end_matches(',').to_owned()))
-        })
-        .collect()
-}
-
-/// `Name { a: 1, b: None, c: Inner { .. } }` → its top-level fields.
-fn debug_fields(debug: &str) -> Vec<(String, String)> {
-    let inner = debug.split_once(" { ").unwrap().1.strip_suffix(" }").unwrap();
-    let (mut out, mut cur, mut depth, mut in_str) = (Vec::new(), String::new(), 0, false);
-    for c in inner.chars().chain([',']) {
-        match c {
-            '"' => in_str = !in_str,
-            '{' | '[' | '(' if !in_str => depth += 1,
-            '}' | ']' | ')' if !in_str => depth -= 1,
-            ',' if !in_str && depth == 0 => {
-                let (k, v) = cur.trim().split_once(": ").unwrap();
-                out.push((k.to_owned(), v.to_owned()));
-                cur.clear();
-                continue;
-            }
-            _ => {}
-        }
-        cur.push(c);
-    }
-    out
-}
-
-/// Each table of the file and the struct it is read into (board_sim has none).
-const SCHEMA: &[(&str, Option<(&str, &str)>)] = &[
-    ("link", Some(("acquisition/src/master/config.rs", "LinkConfig"))),
-    ("link.realtime", Some(("shared/src/realtime.rs", "Realtime"))),
-    ("scaling", Some(("shared/src/scaling.rs", "Scaling"))),
-    ("motor", Some(("estimator/src/config.rs", "MotorConfig"))),
-    ("estimator", Some(("estimator/src/config.rs", "EstimatorConfig"))),
-    ("estimator.realtime", Some(("shared/src/realtime.rs", "Realtime"))),
-    ("classifier", Some(("classifier/src/config.rs", "ClassifierConfig"))),
-    ("classifier.realtime", Some(("shared/src/realtime.rs", "Realtime"))),
-    ("storage", Some(("shared/src/storage.rs", "StorageConfig"))),
-    ("mqtt", Some(("plant-link/src/config.rs", "MqttTable"))),
-    ("board_sim", None),
+/// The tables of the shipped file, in order.
+const SHIPPED_TABLES: &[&str] = &[
+    "link",
+    "link.realtime",
+    "scaling",
+    "motor",
+    "estimator",
+    "estimator.realtime",
+    "classifier",
+    "classifier.realtime",
+    "storage",
+    "mqtt",
+    "board_sim",
 ];
 
 #[test]
@@ -466,81 +430,39 @@ fn shipped_config_has_every_key_and_every_process_takes_it_uncommented() {
         assert!(line.is_empty() || line.starts_with('#'), "not a comment: {line:?}");
     }
     let file = runtime::ConfigFile::parse(Path::new("fdi.toml"), &shipped).unwrap();
-    assert_eq!(file.table::<acquisition::master::LinkConfig>("link").unwrap(), Default::default());
+    assert_eq!(file.get::<acquisition::master::LinkConfig>().unwrap(), Default::default());
+
+    // It is what the installed launcher generates from the tables' own
+    // structs (keys, defaults, docs: fdi's unit tests check those).
+    let generated = run(Command::new(bin("fdi")).args(["config", "--defaults"]));
+    assert!(generated == shipped, "packaging/fdi.toml is not `fdi config --defaults`");
 
     let text: String =
         shipped.lines().map(|l| format!("{}\n", uncomment(l).unwrap_or(l))).collect();
     let tables = tables(&text);
 
-    // Every table, in order; every top-level one is one the processes know.
+    // Every table, in order; every top-level one is one the processes know;
+    // every key has its unit or meaning beside it.
     let names: Vec<&str> = tables.iter().map(|(t, _)| t.as_str()).collect();
-    assert_eq!(names, SCHEMA.iter().map(|(t, _)| *t).collect::<Vec<_>>());
+    assert_eq!(names, SHIPPED_TABLES);
     let top: BTreeSet<&str> = names.iter().map(|t| t.split('.').next().unwrap()).collect();
     assert_eq!(top, runtime::config::TABLES.iter().copied().collect());
-
-    // Every key of every struct, none other; "(default: none)" for options.
-    for ((table, keys), (_, schema)) in tables.iter().zip(SCHEMA) {
-        let Some((file, name)) = schema else { continue };
-        let fields = struct_fields(file, name);
-        let mut want = Vec::new();
-        for (k, ty) in &fields {
-            if ty == "Realtime" {
-                let sub = format!("{table}.{k}");
-                assert!(names.contains(&sub.as_str()), "[{sub}] missing");
-            } else {
-                want.push(k.as_str());
-            }
-        }
-        let got: Vec<&str> = keys.iter().map(|(k, _, _)| k.as_str()).collect();
-        assert_eq!(got, want, "[{table}]: the keys of {name} in {file}, in order");
-        for ((k, _, comment), (_, ty)) in
-            keys.iter().zip(fields.iter().filter(|(_, t)| t != "Realtime"))
-        {
-            assert_eq!(
-                ty.starts_with("Option<"),
-                comment.contains("(default: none"),
-                "[{table}] {k}"
-            );
+    for (table, keys) in &tables {
+        for (k, _, comment) in keys {
             assert!(!comment.is_empty(), "[{table}] {k} has no unit or meaning");
         }
     }
 
-    // The defaults written are the real ones, for the types this crate sees.
-    let link = acquisition::master::LinkConfig::default();
-    let realtime = format!("{:?}", runtime::Realtime::default());
-    let defaults = [
-        ("link", format!("{link:?}")),
-        ("link.realtime", realtime.clone()),
-        ("scaling", format!("{:?}", shared::Scaling::default())),
-        ("estimator.realtime", realtime.clone()),
-        ("classifier.realtime", realtime),
-        ("storage", format!("{:?}", runtime::StorageConfig::default())),
-    ];
-    for (table, debug) in defaults {
-        let keys = &tables.iter().find(|(t, _)| t == table).unwrap().1;
-        for (k, v) in debug_fields(&debug).iter().filter(|(_, v)| !v.contains('{')) {
-            let (_, value, comment) = keys.iter().find(|(key, _, _)| key == k).unwrap();
-            if v == "None" {
-                assert!(comment.contains("(default: none"), "[{table}] {k}");
-            } else {
-                assert_eq!(value, v, "[{table}] {k}: the default is {v}");
-            }
-        }
-    }
-
-    // board_sim is read by no process: its keys are board-sim's flags.
+    // board_sim's keys are board-sim's flags too.
     let help = run(Command::new(bin("board-sim")).arg("--help"));
-    for (k, v, _) in &tables.iter().find(|(t, _)| t == "board_sim").unwrap().1 {
-        let flag = format!("--{k} <");
-        let line = help.lines().find(|l| l.contains(&flag)).unwrap_or_else(|| panic!("{flag}"));
-        let default = help[help.find(line).unwrap()..].split_once("[default: ").unwrap().1;
-        assert!(default.starts_with(&format!("{}]", v.trim_matches('"'))), "board_sim {k}");
+    for (k, _, _) in &tables.iter().find(|(t, _)| t == "board_sim").unwrap().1 {
+        assert!(help.contains(&format!("--{k} <")), "board-sim --{k}");
     }
 
     // Every process takes it: the tables this crate can read, by type …
     let file = runtime::ConfigFile::parse(Path::new("fdi.toml"), &text).unwrap();
-    file.table::<acquisition::master::LinkConfig>("link").unwrap().validate().unwrap();
-    file.table::<shared::Scaling>("scaling").unwrap().validate().unwrap();
+    file.get::<acquisition::master::LinkConfig>().unwrap();
+    file.get::<shared::Scaling>().unwrap();
     file.storage().unwrap();
 
     // … and each process itself, with nothing else (no /etc/fdi, its own

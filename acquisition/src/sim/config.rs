@@ -16,7 +16,7 @@ use super::scenario::{Scenario, ScenarioError};
 /// The simulated motor and what happens to it. Read by board-sim only,
 /// never on a real board, from the instance's files (/etc/fdi/fdi.toml,
 /// /etc/fdi/INSTANCE.toml); its flags --profile, --scenario and --seed win
-/// over it (a flag given at its default leaves the file's value).
+/// over it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct BoardSimConfig {
@@ -90,21 +90,17 @@ pub enum ResolveError {
 }
 
 /// The flags of `args` that map to `[board_sim]` keys, as the last layer of
-/// `file`. The command line cannot tell a flag given at its default from
-/// one not given, so only a value other than the default is a layer.
+/// `file`: a flag given wins over every file.
 fn with_flags(file: &ConfigFile, args: &BoardSimArgs) -> ConfigFile {
     let mut file = file.clone();
-    let d = BoardSimConfig::default();
-    if args.profile != d.profile {
-        file.set_flag("board_sim", "profile", args.profile.as_str(), "--profile");
+    if let Some(p) = &args.profile {
+        file.set_flag("board_sim", "profile", p.as_str(), "--profile");
     }
-    if args.scenario != d.scenario {
-        file.set_flag("board_sim", "scenario", args.scenario.as_str(), "--scenario");
+    if let Some(s) = &args.scenario {
+        file.set_flag("board_sim", "scenario", s.as_str(), "--scenario");
     }
     // a seed past i64 is no TOML integer: [`resolve`] takes it as it is
-    if args.seed != d.seed
-        && let Ok(seed) = i64::try_from(args.seed)
-    {
+    if let Some(seed) = args.seed.and_then(|s| i64::try_from(s).ok()) {
         file.set_flag("board_sim", "seed", seed, "--seed");
     }
     file
@@ -114,8 +110,8 @@ fn with_flags(file: &ConfigFile, args: &BoardSimArgs) -> ConfigFile {
 /// the scenario loaded, and the rest of `args`, each checked.
 pub fn resolve(file: &ConfigFile, args: &BoardSimArgs) -> Result<SimConfig, ResolveError> {
     let mut t: BoardSimConfig = with_flags(file, args).get()?;
-    if i64::try_from(args.seed).is_err() {
-        t.seed = args.seed;
+    if let Some(seed) = args.seed.filter(|s| i64::try_from(*s).is_err()) {
+        t.seed = seed;
     }
     let profile = Profile::by_name(&t.profile)
         .ok_or_else(|| ResolveError::Flag(format!("profile {:?} is unknown", t.profile)))?;
@@ -171,23 +167,16 @@ mod tests {
     }
 
     #[test]
-    fn the_command_lines_defaults_are_the_tables() {
-        let a = BoardSimArgs::default();
-        let d = BoardSimConfig::default();
-        assert_eq!((a.profile, a.scenario, a.seed), (d.profile, d.scenario, d.seed));
-    }
-
-    #[test]
     fn the_file_sets_what_no_flag_changes_and_a_flag_wins() {
         let text = "[board_sim]\nprofile = \"ideal\"\nscenario = \"paper-2\"\nseed = 7\n";
         let c = sut(text, &args()).unwrap();
         assert_eq!((c.profile.name, c.scenario.name.as_str(), c.seed), ("ideal", "paper-2", 7));
-        let a = BoardSimArgs { scenario: "paper-3".into(), seed: 9, ..args() };
+        let a = BoardSimArgs { scenario: Some("paper-3".into()), seed: Some(9), ..args() };
         let c = sut(text, &a).unwrap();
         assert_eq!((c.profile.name, c.scenario.name.as_str(), c.seed), ("ideal", "paper-3", 9));
         let c = sut("", &args()).unwrap();
         assert_eq!((c.profile.name, c.scenario.name.as_str(), c.seed), ("paper", "paper-1", 1));
-        let c = sut(text, &BoardSimArgs { seed: u64::MAX, ..args() }).unwrap();
+        let c = sut(text, &BoardSimArgs { seed: Some(u64::MAX), ..args() }).unwrap();
         assert_eq!(c.seed, u64::MAX);
         assert_eq!(c.line, Line::Pty("/tmp/tty".into()));
     }
@@ -196,9 +185,9 @@ mod tests {
     fn what_cannot_work_is_one_line_naming_it() {
         let e = sut("[board_sim]\nprofile = \"fast\"\n", &args()).unwrap_err();
         assert!(e.contains("m1.toml") && e.contains("neither paper nor ideal"), "{e}");
-        let e = sut("", &BoardSimArgs { profile: "x".into(), ..args() }).unwrap_err();
+        let e = sut("", &BoardSimArgs { profile: Some("x".into()), ..args() }).unwrap_err();
         assert!(e.starts_with("flag --profile:"), "{e}");
-        let e = sut("", &BoardSimArgs { scenario: "nope".into(), ..args() }).unwrap_err();
+        let e = sut("", &BoardSimArgs { scenario: Some("nope".into()), ..args() }).unwrap_err();
         assert!(e.contains("nope"), "{e}");
         let e = sut("", &BoardSimArgs { duration: Some(0.0), ..args() }).unwrap_err();
         assert!(e.contains("--duration"), "{e}");

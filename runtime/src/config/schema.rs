@@ -294,8 +294,17 @@ pub fn stated_default(doc: &str) -> Option<f64> {
 fn show(v: &toml::Value) -> String {
     match v {
         toml::Value::Float(f) if f.fract() == 0.0 && f.abs() < 1e15 => format!("{f:.1}"),
+        // 1e-6, not 0.000001: the way such values are written by hand
+        toml::Value::Float(f) if *f != 0.0 && f.abs() < 1e-3 => format!("{f:e}"),
         other => other.to_string(),
     }
+}
+
+/// `text` with its first letter upper case (a table's intro taken from a
+/// field's doc).
+fn sentence(text: &str) -> String {
+    let mut c = text.chars();
+    c.next().map_or_else(String::new, |f| f.to_uppercase().chain(c).collect())
 }
 
 fn comment_block(out: &mut String, text: &str) {
@@ -315,7 +324,7 @@ fn comment_block(out: &mut String, text: &str) {
 
 fn render_table_toml(out: &mut String, t: &TableDoc) {
     if !t.doc.is_empty() {
-        comment_block(out, &t.doc);
+        comment_block(out, &sentence(&t.doc));
     }
     let _ = writeln!(out, "# [{}]", t.name);
     let mut subs = Vec::new();
@@ -330,7 +339,10 @@ fn render_table_toml(out: &mut String, t: &TableDoc) {
             (None, None) => ("\"\"".to_owned(), "(default: none) ".to_owned()),
         };
         let assignment = format!("# {} = {value}", k.name);
-        let _ = writeln!(out, "{assignment:<34}# {note}{}", doc_without_default(&k.doc));
+        // the comments in one column, or three spaces after a long value
+        let pad = 34usize.saturating_sub(assignment.chars().count()).max(3);
+        let _ =
+            writeln!(out, "{assignment}{}# {note}{}", " ".repeat(pad), doc_without_default(&k.doc));
     }
     for sub in subs {
         let _ = writeln!(out);
@@ -350,30 +362,23 @@ pub fn render_toml(header: &str, tables: &[TableDoc]) -> String {
     out
 }
 
-/// README's key table: one row per table, each key with its default.
+/// README's key table: one row per key, `[table] key`, its default, and its doc.
 pub fn render_markdown(tables: &[TableDoc]) -> String {
-    let mut out = String::from("| table | keys (defaults) |\n|---|---|\n");
+    let mut out = String::from("| key | default | what |\n|---|---|---|\n");
+    let cell = |s: &str| s.replace('|', "\\|");
     for t in tables {
-        let mut rows = vec![t];
-        let mut i = 0;
-        while i < rows.len() {
-            let table = rows[i];
-            let keys: Vec<String> = table
-                .keys
-                .iter()
-                .filter_map(|k| match (&k.sub, &k.default) {
-                    (Some(sub), _) => {
-                        rows.push(sub);
-                        None
-                    }
-                    (None, Some(d)) => {
-                        Some(format!("`{}` ({})", k.name, show(d).replace('|', "\\|")))
-                    }
-                    (None, None) => Some(format!("`{}` (none)", k.name)),
-                })
-                .collect();
-            let _ = writeln!(out, "| `[{}]` | {} |", table.name, keys.join(", "));
-            i += 1;
+        for (key, k) in t.flat() {
+            let (table, key) = match key.rsplit_once('.') {
+                Some((sub, key)) => (format!("{}.{sub}", t.name), key.to_owned()),
+                None => (t.name.clone(), key),
+            };
+            let default = k.default.as_ref().map_or_else(|| "none".to_owned(), show);
+            let _ = writeln!(
+                out,
+                "| `[{table}]` `{key}` | `{}` | {} |",
+                cell(&default),
+                cell(&doc_without_default(&k.doc))
+            );
         }
     }
     out
@@ -482,13 +487,11 @@ mod tests {
     }
 
     #[test]
-    fn the_markdown_has_a_row_per_table_and_sub_table() {
+    fn the_markdown_has_a_row_per_key_sub_tables_included() {
         let md = render_markdown(&[TableDoc::of::<T>()]);
-        assert!(
-            md.contains("| `[t]` | `lambda` (0.9999), `gate_innovation` (6.0), `port` (none) |"),
-            "{md}"
-        );
-        assert!(md.contains("| `[t.realtime]` | `cpu` (none) |"), "{md}");
+        assert!(md.contains("| `[t]` `lambda` | `0.9999` | λ |"), "{md}");
+        assert!(md.contains("| `[t]` `port` | `none` | The port |"), "{md}");
+        assert!(md.contains("| `[t.realtime]` `cpu` | `none` | CPU |"), "{md}");
     }
 
     #[test]
