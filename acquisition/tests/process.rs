@@ -11,8 +11,8 @@
 use std::io::{BufRead, BufReader, Read};
 use std::os::unix::net::UnixDatagram;
 use std::path::Path;
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
 
 fn command(bin: &str, dir: &Path) -> Command {
     let mut cmd = Command::new(bin);
@@ -23,21 +23,6 @@ fn command(bin: &str, dir: &Path) -> Command {
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
     cmd
-}
-
-/// Waits for `child` for at most `limit`, killing it past that.
-fn exit_of(child: &mut Child, limit: Duration) -> ExitStatus {
-    let end = Instant::now() + limit;
-    loop {
-        if let Some(st) = child.try_wait().unwrap() {
-            return st;
-        }
-        if Instant::now() > end {
-            let _ = child.kill();
-            panic!("{child:?} did not exit within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn stderr_of(child: &mut Child) -> String {
@@ -93,7 +78,7 @@ fn acquisition_reads_a_board_sim_within_the_process_skeleton() {
         .env("NOTIFY_SOCKET", &socket)
         .spawn()
         .unwrap();
-    let st = exit_of(&mut acq, Duration::from_secs(60));
+    let st = fdi_testkit::exit_within(&mut acq, Duration::from_secs(60));
     assert!(st.success(), "{st}: {}", stderr_of(&mut acq));
     let said = notifications(&notify);
     let ready = said.iter().position(|l| l == "READY=1").expect("READY=1");
@@ -102,7 +87,7 @@ fn acquisition_reads_a_board_sim_within_the_process_skeleton() {
 
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(sim.id() as libc::pid_t, libc::SIGTERM) };
-    let st = exit_of(&mut sim, Duration::from_secs(30));
+    let st = fdi_testkit::exit_within(&mut sim, Duration::from_secs(30));
     assert!(st.success(), "{st}: {}", stderr_of(&mut sim));
 }
 

@@ -7,7 +7,7 @@
 
 use std::os::unix::net::UnixDatagram;
 use std::path::Path;
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// The notify socket of one process.
@@ -58,28 +58,13 @@ fn plant_link(dir: &Path, config: &str, notify: &Path) -> Command {
     cmd
 }
 
-/// Waits for `child` for at most `limit`, killing it past that.
-fn exit_of(child: &mut Child, limit: Duration) -> ExitStatus {
-    let end = Instant::now() + limit;
-    loop {
-        if let Some(st) = child.try_wait().unwrap() {
-            return st;
-        }
-        if Instant::now() > end {
-            let _ = child.kill();
-            panic!("plant-link did not exit within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 #[test]
 fn without_a_host_it_is_ready_stops_and_exits_0() {
     let dir = tempfile::tempdir().unwrap();
     let socket = dir.path().join("notify");
     let notify = Notify::bind(&socket);
     let mut child = plant_link(dir.path(), "[mqtt]\nplain = true\n", &socket).spawn().unwrap();
-    let st = exit_of(&mut child, Duration::from_secs(30));
+    let st = fdi_testkit::exit_within(&mut child, Duration::from_secs(30));
     assert!(st.success(), "{st}");
     assert!(notify.wait_for("READY=1", Duration::from_secs(1)));
     assert!(notify.wait_for("STOPPING=1", Duration::from_secs(1)));
@@ -104,7 +89,7 @@ fn with_the_broker_away_it_runs_until_sigterm_and_stops_cleanly() {
     // SAFETY: kill(2) on our own child's pid.
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
     assert!(notify.wait_for("STOPPING=1", Duration::from_secs(10)), "no STOPPING=1");
-    let st = exit_of(&mut child, Duration::from_secs(30));
+    let st = fdi_testkit::exit_within(&mut child, Duration::from_secs(30));
     let mut err = String::new();
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
     assert!(st.success(), "{st}: {err}");

@@ -2,7 +2,8 @@
 //! time. On one motor, a watched run ([`super::demo`]) and the launcher's
 //! own histograms ([`single_report`]); with `--motors N`, a fleet of N
 //! simulated motors ([`motors`]) and per motor what each process costs per
-//! frame ([`format_bench`]).
+//! frame ([`format_bench`]), beside the machine's own floor, measured over
+//! the same window under the same load ([`format_floor`]).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -11,9 +12,11 @@ use hdrhistogram::Histogram;
 use shared::protocol::FRAME_WIRE_NS;
 
 use super::demo::Demo;
+use super::floor::Floor;
 use crate::latency::E2E;
 use crate::orchestra::fleet::{self, FleetOptions, Motor, MotorResult, SimBoards};
 use crate::orchestra::plan::{ACQUISITION, BOARD_SIM, CLASSIFIER, ESTIMATOR};
+use crate::orchestra::procs::Usage;
 
 /// The processes of the report's columns: the frame path (acquisition,
 /// estimator, classifier), then board-sim.
@@ -79,11 +82,15 @@ pub struct MotorsBench {
     pub config: Option<PathBuf>,
 }
 
-/// Runs the benchmark of `b`, writes its report as `report.txt` in its
-/// folder and returns it.
+/// Runs the benchmark of `b` with the machine's wake-up floor beside it
+/// ([`super::floor`]), writes its report as `report.txt` in its folder and
+/// returns it.
 pub fn motors(b: &MotorsBench) -> anyhow::Result<String> {
     let (root, opts) = fleet_options(b)?;
-    let results = fleet::run(&opts)?;
+    let period = std::time::Duration::from_millis(u64::from(opts.period_ms));
+    let floor = Floor::start(&std::env::current_exe()?, period)?;
+    let (results, floor_use) = fleet::run_beside(&opts, &floor.pids())?;
+    floor.stop();
     let mut out = format!(
         "Latency benchmark: {} motors, {} s real time ({} s warm-up) against board-sim, {} cores\n",
         b.motors,
@@ -92,6 +99,7 @@ pub fn motors(b: &MotorsBench) -> anyhow::Result<String> {
         std::thread::available_parallelism().map_or(0, |p| p.get())
     );
     out += &format_bench(&results, opts.period_ms);
+    out += &format_floor(&results, &floor_use, opts.period_ms);
     std::fs::write(root.join("report.txt"), &out)?;
     out += &format!(
         "report and each motor's state directory (latency.hlog, logs): {}\n",
@@ -279,4 +287,37 @@ fn overall(results: &[MotorResult], t: &Totals, period_ms: u8) -> String {
         );
     }
     out
+}
+
+/// The floor's line: what its three stages cost per frame over the same
+/// window, and the pipeline's cost per frame as a multiple of it.
+pub fn format_floor(results: &[MotorResult], floor: &[Option<Usage>], period_ms: u8) -> String {
+    let window_s = results.iter().map(|r| r.window_s).fold(0.0, f64::max);
+    let floor_frames = window_s * 1e3 / f64::from(period_ms);
+    let stages: Option<Vec<Usage>> = floor.iter().copied().collect();
+    let Some(stages) = stages.filter(|s| s.len() == 3 && floor_frames >= 1.0) else {
+        return "floor: not measured (a stage did not run through the window)\n".to_owned();
+    };
+    let per = |v: u64| v as f64 / floor_frames;
+    let floor_ns: f64 = stages.iter().map(|u| per(u.cpu_ns)).sum();
+    let frames: u64 = results.iter().map(|r| r.frames).sum();
+    let fdi = &NAMES[..3];
+    let pipeline_ns: u64 = results
+        .iter()
+        .flat_map(|r| r.usage.iter().filter(|(n, _)| fdi.contains(n)))
+        .filter_map(|(_, u)| u.map(|u| u.cpu_ns))
+        .sum();
+    let pipeline = if frames == 0 { f64::NAN } else { pipeline_ns as f64 / frames as f64 };
+    format!(
+        "floor (three processes that only wake each other once per frame, beside the run): {:.1} + {:.1} + {:.1} = {:.1} µs CPU per frame, {:.2} / {:.2} / {:.2} wake-ups; the three FDI processes: {:.1} µs per frame = {:.2} × the floor\n",
+        per(stages[0].cpu_ns) / 1e3,
+        per(stages[1].cpu_ns) / 1e3,
+        per(stages[2].cpu_ns) / 1e3,
+        floor_ns / 1e3,
+        per(stages[0].switches),
+        per(stages[1].switches),
+        per(stages[2].switches),
+        pipeline / 1e3,
+        pipeline / floor_ns
+    )
 }

@@ -226,6 +226,12 @@ impl MotorRun {
 struct Fleet<'a> {
     opts: &'a FleetOptions,
     motors: Vec<MotorRun>,
+    /// Other processes measured over the same window (the wake-up floor).
+    others: &'a [u32],
+    /// Their use at the window's start.
+    others_start: Vec<Option<Usage>>,
+    /// Their use over the window, once it closed.
+    others_used: Vec<Option<Usage>>,
     start_ns: u64,
     measuring: bool,
     next_report_ns: u64,
@@ -234,7 +240,7 @@ struct Fleet<'a> {
 
 impl<'a> Fleet<'a> {
     /// Plans every motor, then takes and starts them one after the other.
-    fn start(opts: &'a FleetOptions) -> anyhow::Result<Self> {
+    fn start(opts: &'a FleetOptions, others: &'a [u32]) -> anyhow::Result<Self> {
         let mut plans = Vec::with_capacity(opts.motors.len());
         for (k, m) in opts.motors.iter().enumerate() {
             let file = runtime::config::load_for(&m.instance, opts.config.as_deref())?;
@@ -261,6 +267,9 @@ impl<'a> Fleet<'a> {
         Ok(Self {
             opts,
             motors,
+            others,
+            others_start: Vec::new(),
+            others_used: Vec::new(),
             start_ns,
             measuring: false,
             next_report_ns: start_ns + opts.report_every_s * 1_000_000_000,
@@ -289,6 +298,7 @@ impl<'a> Fleet<'a> {
             for m in &mut self.motors {
                 m.window[0] = Some(m.snapshot(now));
             }
+            self.others_start = self.others.iter().map(|&p| Usage::of(p)).collect();
             self.measuring = true;
         }
         let every = self.opts.report_every_s;
@@ -310,6 +320,14 @@ impl<'a> Fleet<'a> {
                 m.window[1] = Some(m.snapshot(now));
             }
         }
+        if self.measuring {
+            self.others_used = self
+                .others
+                .iter()
+                .zip(&self.others_start)
+                .map(|(&p, a)| Some(Usage::of(p)?.since(a.as_ref()?)))
+                .collect();
+        }
         stop_all(self.motors.iter_mut().map(|m| &mut m.inst));
         self.motors.iter().map(|m| m.result(self.opts.period_ms)).collect()
     }
@@ -317,8 +335,18 @@ impl<'a> Fleet<'a> {
 
 /// Runs the fleet until Ctrl-C or `duration`; returns what each motor did.
 pub fn run(opts: &FleetOptions) -> anyhow::Result<Vec<MotorResult>> {
+    Ok(run_beside(opts, &[])?.0)
+}
+
+/// As [`run`], and measures the processes `others` over the same window as
+/// the motors (their use, in their order; `None` for one that was not
+/// running): what `fdi bench latency` compares the pipeline with.
+pub fn run_beside(
+    opts: &FleetOptions,
+    others: &[u32],
+) -> anyhow::Result<(Vec<MotorResult>, Vec<Option<Usage>>)> {
     anyhow::ensure!(!opts.motors.is_empty(), "no motor to run: the plant file lists no [[motor]]");
-    let mut fleet = Fleet::start(opts)?;
+    let mut fleet = Fleet::start(opts, others)?;
     let tick = 250_000_000;
     let mut next = fleet.start_ns;
     while !shutdown::requested() {
@@ -330,7 +358,8 @@ pub fn run(opts: &FleetOptions) -> anyhow::Result<Vec<MotorResult>> {
             break;
         }
     }
-    Ok(fleet.finish())
+    let motors = fleet.finish();
+    Ok((motors, fleet.others_used))
 }
 
 /// One line about a motor: class, state, R̂, link, latency.

@@ -225,6 +225,23 @@ pub fn watchdog(name: &str, limit: Duration) -> Watchdog {
     Watchdog(Some(tx))
 }
 
+/// Waits for `child` to exit, for at most `limit` (a bound on a hang, not
+/// a timing check); past it, kills the child and fails the test.
+pub fn exit_within(child: &mut Child, limit: Duration) -> ExitStatus {
+    let end = Instant::now() + limit;
+    loop {
+        if let Some(st) = child.try_wait().expect("waiting for the child") {
+            return st;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{child:?} did not exit within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// Calls `f` every `step` until it gives a value; fails the test naming
 /// `what` if `limit` passes first (a bound on a hang, not a timing check).
 pub fn until<T>(
