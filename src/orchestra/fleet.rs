@@ -244,7 +244,9 @@ impl<'a> Fleet<'a> {
         let mut plans = Vec::with_capacity(opts.motors.len());
         for (k, m) in opts.motors.iter().enumerate() {
             let file = runtime::config::load_for(&m.instance, opts.config.as_deref())?;
-            plans.push(Plan::new(&opts.spec(m, k as u64), &file));
+            let plan = Plan::new(&opts.spec(m, k as u64), &file);
+            plan.check(&file).map_err(|e| anyhow::anyhow!("motor {}: {e}", m.instance))?;
+            plans.push(plan);
         }
         let bins = match &opts.bin_dir {
             Some(d) => d.clone(),

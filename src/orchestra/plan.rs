@@ -260,6 +260,37 @@ impl Plan {
         }
     }
 
+    /// Resolves every member's configuration as the member itself will at
+    /// its start (its own resolver over `file`, the instance's layers, with
+    /// the planned flags on top), so a configuration a member would refuse
+    /// stops the launcher before any process starts: one line, the member
+    /// and its resolver's error (which names the file, the table and the
+    /// key). board-sim reads only the installed files of its instance.
+    pub fn check(&self, file: &ConfigFile) -> anyhow::Result<()> {
+        let dir = &self.state_dir;
+        for m in &self.members {
+            let r: anyhow::Result<()> = match &m.args {
+                Args::BoardSim(a) => runtime::config::load_for(&a.instance, None)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|f| acquisition::sim::resolve(&f, a).map(drop).map_err(Into::into)),
+                Args::Classifier(a) => {
+                    classifier::resolve(file, a, dir).map(drop).map_err(Into::into)
+                }
+                Args::Estimator(a) => {
+                    estimator::resolve(file, a, dir).map(drop).map_err(Into::into)
+                }
+                Args::Acquisition(a) => {
+                    acquisition::master::resolve(file, a, dir).map(drop).map_err(Into::into)
+                }
+                Args::PlantLink(a) => {
+                    plant_link::resolve(file, &a.common.instance).map(drop).map_err(Into::into)
+                }
+            };
+            r.map_err(|e| anyhow::anyhow!("{}: {}", m.name(), runtime::one_line(e.as_ref())))?;
+        }
+        Ok(())
+    }
+
     /// The members' names, in start order.
     pub fn names(&self) -> Vec<&'static str> {
         self.members.iter().map(Planned::name).collect()
@@ -314,6 +345,24 @@ mod tests {
                 _ => None,
             })
             .unwrap()
+    }
+
+    #[test]
+    fn a_configuration_a_member_would_refuse_stops_the_plan_naming_it() {
+        let sut = Plan::new(&spec(), &file(""));
+        sut.check(&file("")).unwrap();
+        let bad = file("[estimator]\nforgeting_factor = 0.99\n");
+        let e = sut.check(&bad).unwrap_err().to_string();
+        assert!(e.starts_with("estimator: config file /etc/fdi/motor0.toml: [estimator]"), "{e}");
+        assert!(e.contains("forgeting_factor") && !e.contains('\n'), "{e}");
+        let e = sut.check(&file("[link]\nperiod_ms = 0\n")).unwrap_err().to_string();
+        assert!(
+            e.starts_with("classifier: ")
+                || e.starts_with("estimator: ")
+                || e.starts_with("acquisition: "),
+            "{e}"
+        );
+        assert!(e.contains("period_ms"), "{e}");
     }
 
     #[test]

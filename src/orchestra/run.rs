@@ -369,10 +369,9 @@ impl<'a, W: Watch> Run<'a, W> {
         let file = runtime::config::load_for(&opts.instance, opts.config.as_deref())?;
         // One launcher per instance, and none while its processes run elsewhere
         // (by hand or under systemd): checked before anything starts.
-        let claim = Claim::new(
-            Plan::new(&opts.spec(), &file),
-            "stop it first or choose another --instance",
-        )?;
+        let plan = Plan::new(&opts.spec(), &file);
+        plan.check(&file)?;
+        let claim = Claim::new(plan, "stop it first or choose another --instance")?;
         if opts.simulated() {
             // A simulated scenario starts from a fresh motor: a checkpoint or
             // warm state left in the same folder would be another motor's.

@@ -80,3 +80,34 @@ fn a_bad_key_in_a_layer_is_one_line_naming_the_file_and_the_key() {
     assert!(err.contains("m1.toml") && err.contains("forgeting_factor"), "{err}");
     assert!(err.contains("`forgetting_factor`"), "names what it expected: {err}");
 }
+
+/// The launcher resolves every member's configuration before it starts any:
+/// a key no process knows is one line naming the member, the file and the
+/// key, a non-zero exit, and no process log (none was started).
+#[test]
+fn a_demo_with_a_misspelt_key_stops_before_any_process_starts() {
+    let dir = TempDir::new("cfg-demo");
+    let cfg = dir.join("bad.toml");
+    std::fs::write(&cfg, "[estimator]\nforgeting_factor = 0.99\n").unwrap();
+    let run = dir.join("run");
+    let out = Command::new(bin("fdi"))
+        .env_remove("CARGO")
+        .env("FDI_CONFIG_DIR", dir.join("no-etc"))
+        .args(["demo", "--fast", "--screen", "off", "--no-plots", "--instance"])
+        .arg(fdi_tests::instance("cfg-demo"))
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.starts_with("fdi: estimator: config file "), "{err}");
+    assert!(err.contains("bad.toml") && err.contains("`forgeting_factor`"), "{err}");
+    for log in ["board-sim.log", "acquisition.log", "estimator.log", "classifier.log"] {
+        assert!(!run.join(log).exists(), "{log}: a process was started");
+    }
+    assert!(String::from_utf8_lossy(&out.stdout).is_empty(), "no summary");
+}
