@@ -203,9 +203,9 @@ fn run_loop<O: Outputs>(
             // a burst left estimates waiting: take them before blocking again
             more = inlets.take_estimates(core)?;
         }
-        // Estimates still waiting after a batch came after its listener's
-        // notification was consumed, so the wait returns at once for them.
-        let woke = wait.wait()?;
+        // With estimates still waiting (their notifications already
+        // consumed), only look at the other events and the tick.
+        let woke = if more { wait.poll()? } else { wait.wait()? };
         process.tick(woke.now_ns);
         if woke.is_ready(ESTIMATES) {
             // The wait only says which listener is ready: its notification

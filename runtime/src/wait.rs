@@ -122,12 +122,21 @@ impl<'a, const N: usize> Wait<'a, N> {
 
     /// Blocks until an event, the deadline, the tick or a signal.
     pub fn wait(&mut self) -> Result<Woke, WaitError> {
-        let timeout = self.next_wake_ns().map(|at| {
-            let left = at.saturating_sub(shared::monotonic_ns());
-            libc::timespec {
-                tv_sec: (left / 1_000_000_000) as libc::time_t,
-                tv_nsec: (left % 1_000_000_000) as libc::c_long,
-            }
+        let left = self.next_wake_ns().map(|at| at.saturating_sub(shared::monotonic_ns()));
+        self.wait_at_most(left)
+    }
+
+    /// Looks without blocking: what [`Wait::wait`] would return now (a
+    /// loop with work still waiting sees its other events and the tick).
+    pub fn poll(&mut self) -> Result<Woke, WaitError> {
+        self.wait_at_most(Some(0))
+    }
+
+    /// One `ppoll` for at most `left_ns` (`None`: until an event or a signal).
+    fn wait_at_most(&mut self, left_ns: Option<u64>) -> Result<Woke, WaitError> {
+        let timeout = left_ns.map(|left| libc::timespec {
+            tv_sec: (left / 1_000_000_000) as libc::time_t,
+            tv_nsec: (left % 1_000_000_000) as libc::c_long,
         });
         let tp = timeout.as_ref().map_or(std::ptr::null(), |t| t as *const libc::timespec);
         for p in &mut self.fds {
@@ -245,6 +254,15 @@ mod tests {
         assert_eq!(sut.next_wake_ns(), None);
         let sut = sut.with_tick(Duration::from_millis(5), 1_000);
         assert_eq!(sut.next_wake_ns(), Some(5_001_000));
+    }
+
+    #[test]
+    fn a_poll_returns_at_once_and_counts_no_deadline_before_its_time() {
+        let mut sut = Wait::<0>::on([])
+            .with_deadline(Duration::from_secs(3600), shared::monotonic_ns())
+            .with_tick(Duration::from_secs(3600), shared::monotonic_ns());
+        let w = sut.poll().unwrap();
+        assert!(!w.deadline && !w.tick && !w.any_ready(), "{w:?}");
     }
 
     #[test]

@@ -185,7 +185,6 @@ mod tests {
             })
             .map(|l| l.split("   #").next().unwrap_or(l).trim_end().to_owned() + "\n")
             .collect();
-        let mut text = text;
         // the one key accepted only equal to another: as shipped, equal
         assert!(text.contains("period_ms = 20"), "{text}");
         let file = ConfigFile::parse(Path::new("fdi.toml"), &text)
@@ -193,7 +192,6 @@ mod tests {
         for e in TABLES {
             (e.effective)(&file).unwrap_or_else(|err| panic!("[{}]: {err}", e.name));
         }
-        text.clear();
     }
 
     #[test]
