@@ -97,8 +97,8 @@ pub const TLS_PORT: u16 = 8883;
 pub const PLAIN_PORT: u16 = 1883;
 
 impl MqttTable {
-    /// The host, if the plant link is on.
-    fn host(&self) -> Option<&str> {
+    /// The host, if the plant link is on: set and not blank.
+    pub fn host(&self) -> Option<&str> {
         self.host.as_deref().map(str::trim).filter(|h| !h.is_empty())
     }
 

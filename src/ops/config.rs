@@ -77,7 +77,7 @@ pub fn format(settings: &[Setting]) -> String {
     let mut out = String::new();
     for (s, o) in settings.iter().zip(&origins) {
         let pad = width - o.chars().count();
-        let value = s.value.as_ref().map_or_else(|| "(unset)".to_owned(), ToString::to_string);
+        let value = s.value.as_ref().map_or_else(|| "(unset)".to_owned(), schema::show);
         let _ = writeln!(out, "{o}{}  {} = {value}", " ".repeat(pad), s.key);
     }
     out

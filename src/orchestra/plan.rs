@@ -53,9 +53,11 @@ pub fn in_stop_order(names: &[&str]) -> Vec<&'static str> {
 }
 
 /// Whether the instance that `file` configures links to the plant: its
-/// configuration names a broker (`[mqtt] host`).
+/// configuration names a broker (`[mqtt] host`, not blank), as plant-link
+/// itself decides. A `[mqtt]` table that does not resolve is planned, so
+/// that [`Plan::check`] names what is wrong with it.
 pub fn plant_link_configured(file: &ConfigFile) -> bool {
-    file.has_key("mqtt", "host")
+    file.get::<plant_link::MqttTable>().map_or(true, |t| t.host().is_some())
 }
 
 /// The members of the instance that `file` configures, in start order;
@@ -391,8 +393,12 @@ mod tests {
         );
         let Args::PlantLink(a) = &sut.members[3].args else { panic!("plant-link last") };
         assert_eq!(a.common.instance, "motor0");
-        // An [mqtt] table without a host links nothing.
+        // An [mqtt] table without a host, or with a blank one, links nothing
+        // (plant-link would exit at once, and be restarted, forever).
         assert_eq!(members(&file("[mqtt]\nport = 1883\n"), false).len(), 3);
+        assert_eq!(members(&file("[mqtt]\nhost = \" \"\n"), false).len(), 3);
+        // A broken one is planned, for the plan's check to name it.
+        assert_eq!(members(&file("[mqtt]\nhost = 7\n"), false).len(), 4);
     }
 
     #[test]

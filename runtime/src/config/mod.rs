@@ -523,12 +523,6 @@ impl ConfigFile {
             }
         }
     }
-
-    /// Whether a file sets `key` in table `name`: the launcher starts
-    /// plant-link for an instance only where `[mqtt] host` is set.
-    pub fn has_key(&self, name: &str, key: &str) -> bool {
-        self.root.get(name).and_then(|t| t.get(key)).is_some()
-    }
 }
 
 /// One `[[motor]]` as the tables it overrides: `port` → `[link] port`,

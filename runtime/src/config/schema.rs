@@ -291,7 +291,9 @@ pub fn stated_default(doc: &str) -> Option<f64> {
     rest[..end].trim_end_matches('.').parse().ok()
 }
 
-fn show(v: &toml::Value) -> String {
+/// A value as the shipped file and `fdi config` write it: `1.0`, `1e-6`,
+/// `"text"`, `[1.0, 2.0]`.
+pub fn show(v: &toml::Value) -> String {
     match v {
         toml::Value::Float(f) if f.fract() == 0.0 && f.abs() < 1e15 => format!("{f:.1}"),
         // 1e-6, not 0.000001: the way such values are written by hand
