@@ -4,9 +4,9 @@
 
 use std::path::PathBuf;
 
-use crate::lab::{bench_diagnosis, bench_latency, demo, floor};
-use crate::ops::{check, units};
-use crate::orchestra::run::{RunOptions, Source};
+use crate::lab::{bench_diagnosis, bench_latency, bench_motors, demo, floor};
+use crate::ops::{check, commission, units};
+use crate::orchestra::run::{RunOptions, SimBoard, Source};
 use crate::orchestra::{plant, report, run};
 use clap::{Parser, Subcommand};
 use runtime::args::Screen;
@@ -39,6 +39,11 @@ enum Cmd {
         /// Motor profile: paper or ideal (default: `[board_sim]` profile).
         #[arg(long)]
         profile: Option<String>,
+        /// board-sim's motor: a shipped motor (fan-12v, pump-48v,
+        /// conveyor-24v, paper) or a motor file; wins over the profile
+        /// (default: `[board_sim]` motor).
+        #[arg(long)]
+        motor: Option<String>,
         #[command(flatten)]
         common: Common,
     },
@@ -64,6 +69,49 @@ enum Cmd {
         lossless: bool,
         #[command(flatten)]
         common: Common,
+    },
+    /// Learn the motor an instance is attached to from a healthy run in its
+    /// normal duty (acquisition and estimator against it; board-sim in fast
+    /// mode without --port) and write its profile: a configuration layer
+    /// with the identified facts (R₂₀, K_E, thermal R_th and τ, the healthy
+    /// current, the gate's limits) and the model file of its healthy class.
+    Commission {
+        /// The instance.
+        #[arg(long, default_value = shared::DEFAULT_INSTANCE)]
+        instance: String,
+        /// The board's serial device (default: board-sim, fast).
+        #[arg(long)]
+        port: Option<String>,
+        /// Seconds of motor time to run (frames × period).
+        #[arg(long, default_value_t = commission::DEFAULT_DURATION_S)]
+        duration: f64,
+        /// The profile to write. Default: /etc/fdi/INSTANCE.toml as root,
+        /// else INSTANCE.toml beside the state directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// A config file on top of the installed ones (v_supply, ambient_c,
+        /// the fault list, [scaling]).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The instance's state directory (the run's files go to commission/ in it).
+        #[arg(long)]
+        state_dir: Option<PathBuf>,
+        /// The board sends as fast as it is read: back-pressure all along.
+        #[arg(long)]
+        lossless: bool,
+        /// Replace an existing profile (the old one is kept beside it).
+        #[arg(long)]
+        force: bool,
+        /// board-sim's motor: a motor file or a shipped motor's name
+        /// (default: `[board_sim]`).
+        #[arg(long, conflicts_with = "port")]
+        motor: Option<String>,
+        /// board-sim's scenario, the duty (default: `[board_sim]`).
+        #[arg(long, conflicts_with = "port")]
+        scenario: Option<String>,
+        /// board-sim's seed (default: `[board_sim]`).
+        #[arg(long, conflicts_with = "port")]
+        seed: Option<u64>,
     },
     /// Check that an instance has everything it needs (port, permissions,
     /// low latency, real-time limits, state directory, shared memory,
@@ -152,7 +200,10 @@ enum Cmd {
 #[derive(Debug, Subcommand)]
 enum Bench {
     /// Isolation delay of every class transition and false alarms of a
-    /// long fault-free run, in fast mode on board-sim, per model.
+    /// long fault-free run, in fast mode on board-sim, per model; with
+    /// --motor, per motor: commissioned first, then its fault transitions,
+    /// a fault halfway between two classes and a fault-free run under
+    /// --duty.
     Diagnosis {
         /// Seeds per transition (1..=N).
         #[arg(long, default_value_t = 3)]
@@ -176,6 +227,13 @@ enum Bench {
         /// A config file laid under each run's (no [classifier] table: use --model).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Motors to commission and measure (repeatable): a shipped motor
+        /// (fan-12v, pump-48v, conveyor-24v, paper) or a motor file.
+        #[arg(long, conflicts_with_all = ["model", "config"])]
+        motor: Vec<String>,
+        /// With --motor: the duty the motors run, a shipped duty or a scenario file.
+        #[arg(long, default_value = "steps-5min", requires = "motor")]
+        duty: String,
     },
     /// End-to-end latency in real time against board-sim.
     Latency {
@@ -325,7 +383,22 @@ fn check_cmd(opts: check::CheckOptions) {
 /// `fdi bench …`.
 fn bench_cmd(what: Bench) -> anyhow::Result<()> {
     match what {
-        Bench::Diagnosis { seeds, hours, model, after, no_transitions, out, config } => {
+        Bench::Diagnosis { seeds, hours, after, no_transitions, out, motor, duty, .. }
+            if !motor.is_empty() =>
+        {
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from(format!("runs/bench-diagnosis-{}", secs_since_epoch()))
+            });
+            let mut b = bench_motors::MotorBench::new(motor, std::path::absolute(&out)?);
+            b.duty = duty;
+            b.seeds = seeds;
+            b.hours = hours;
+            b.after_s = after;
+            b.transitions = !no_transitions;
+            let r = bench_motors::run_motor_bench(&b, |line| eprintln!("{line}"))?;
+            print!("{}", bench_motors::format(&b, &r));
+        }
+        Bench::Diagnosis { seeds, hours, model, after, no_transitions, out, config, .. } => {
             let out = out.unwrap_or_else(|| {
                 PathBuf::from(format!("runs/bench-diagnosis-{}", secs_since_epoch()))
             });
@@ -368,7 +441,7 @@ fn bench_cmd(what: Bench) -> anyhow::Result<()> {
                 duration.is_finite() && duration > 0.0,
                 "--duration must be a positive number of seconds"
             );
-            let src = Source::Sim { scenario, seed: None, profile: None, fast: false };
+            let src = Source::Sim(SimBoard { scenario, ..SimBoard::default() });
             let mut opts = options(&common, src, format!("bench-{}", std::process::id()), true)?;
             opts.duration = Some(duration);
             let hlog = opts.state_dir.join("latency.hlog");
@@ -389,13 +462,48 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
     runtime::logging::init("warn");
     shared::shutdown::install()?;
     match cli.cmd {
-        Cmd::Demo { fast, scenario, seed, profile, common } => {
-            let src = Source::Sim { scenario, seed, profile, fast };
+        Cmd::Demo { fast, scenario, seed, profile, motor, common } => {
+            let src = Source::Sim(SimBoard { scenario, seed, profile, motor, fast, duration_s: None });
             let opts = options(&common, src, format!("demo-{}", std::process::id()), false)?;
             print!("{}", demo::demo(&demo_options(opts, &common))?.summary);
         }
         Cmd::Run { port, log, duration, lossless, common } => {
             run_cmd(port, log, duration, lossless, common)?;
+        }
+        Cmd::Commission {
+            instance,
+            port,
+            duration,
+            out,
+            config,
+            state_dir,
+            lossless,
+            force,
+            motor,
+            scenario,
+            seed,
+        } => {
+            let sim = SimBoard { motor, scenario, seed, ..SimBoard::default() };
+            let o = commission::CommissionOptions {
+                instance,
+                port,
+                duration_s: duration,
+                out,
+                config,
+                state_dir,
+                lossless,
+                force,
+                sim,
+            };
+            let c = commission::commission(&o)?;
+            print!("{}", c.summary);
+            println!(
+                "profile {} (model {}); check it: fdi check --instance {} --config {}",
+                c.profile.display(),
+                c.model.display(),
+                o.instance,
+                c.profile.display()
+            );
         }
         Cmd::Check { instance, config, port, user, units_dir, state_dir } => {
             check_cmd(check::CheckOptions { instance, config, port, user, units_dir, state_dir });

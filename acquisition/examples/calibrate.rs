@@ -1,15 +1,16 @@
 //! Prints the steady-state R̂ and K̂_E per class of a board-sim profile next
 //! to Table 4: the numbers behind `Profile::paper`.
 //!
-//! `cargo run --release -p acquisition --example calibrate -- [profile] [seconds] [seed]`
+//! `cargo run --release -p acquisition --example calibrate -- [motor] [seconds] [seed]`
+//! (a profile, a shipped motor or a motor file).
 
 use acquisition::sim::Profile;
 use acquisition::sim::calibration::{TABLE_4, run_class};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let mut profile = Profile::by_name(args.get(1).map_or("paper", |s| s.as_str()))
-        .expect("profile: paper or ideal");
+    let mut profile = Profile::load(args.get(1).map_or("paper", |s| s.as_str()))
+        .unwrap_or_else(|e| panic!("{e}"));
     // Tuning knobs, read from the environment when set.
     let env = |k: &str| std::env::var(k).ok().map(|v| v.parse::<f64>().expect(k));
     if let Some(v) = env("CAL_AMP") {

@@ -9,7 +9,10 @@
 //! ConfigFile (defaults, /etc/fdi/fdi.toml, /etc/fdi/<instance>.toml, --config, [[motor]])
 //!   + the flags that are keys (apply_flags: --model, --log, --screen, --hold, --unknown-p, --lossless)
 //!   → ConfigFile::get::<ClassifierConfig>() (unknown keys, types, ClassifierConfig's validate)
-//!   → the model loaded, the unknown bound, the log path, [link] period_ms, [storage]
+//!   → the model loaded (a commissioned one with [[classifier.fault]]), the unknown bound,
+//!     the log path, [link] period_ms, [storage]
+//!   → the model checked against [motor] (estimator::MotorSettings): its features
+//!     produced, the coil it was commissioned with
 //!   → Settings
 //! ```
 //!
@@ -27,7 +30,7 @@ use shared::Delivery;
 use shared::line::LineQualitySettings;
 
 use crate::error::ModelError;
-use crate::model::Model;
+use crate::model::{FaultSignature, Feature, Model};
 
 /// Where the classifier shows what it does.
 #[derive(
@@ -110,6 +113,13 @@ pub struct ClassifierConfig {
     pub chart_span_s: u32,
     /// real time of the classifier's frame thread.
     pub realtime: Realtime,
+    /// fault classes of a commissioned model (one with `[healthy]`) as
+    /// departures from its healthy motor, classes 1, 2, … in order: one
+    /// `[[classifier.fault]]` table each, with `name` and any of
+    /// `delta_r_ohm` (Ω added in series, which does not heat) and
+    /// `delta_i_a` (A of extra mean current at the same speed and
+    /// acceleration); none: the paper's four classes scaled to the motor.
+    pub fault: Vec<FaultSignature>,
 }
 
 impl Default for ClassifierConfig {
@@ -138,6 +148,7 @@ impl Default for ClassifierConfig {
             lossless: false,
             chart_span_s: 600,
             realtime: Realtime::default(),
+            fault: Vec::new(),
         }
     }
 }
@@ -180,6 +191,9 @@ impl Table for ClassifierConfig {
         if !(c > 0.0 && c <= 1.0) {
             return Err(format!("credible_posterior = {c}: must be in (0, 1], e.g. 0.95"));
         }
+        for f in &self.fault {
+            f.check()?;
+        }
         self.realtime
             .validate("classifier.realtime")
             .map_err(|e| format!("realtime: {}", e.message))
@@ -196,6 +210,12 @@ pub enum SettingsError {
     /// The model cannot be loaded.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The tables cannot diagnose together (a model on a feature the
+    /// estimator's `[motor]` settings do not produce, fault signatures for a
+    /// model of classes, a model commissioned against another coil): one
+    /// line naming the keys.
+    #[error("{0}")]
+    Conflict(String),
 }
 
 /// Everything one run of the classifier process uses: the `[classifier]`
@@ -294,10 +314,12 @@ pub fn resolve(
         _ => p.to_owned(),
     };
     let model = if from_flag("model") || Model::is_builtin(&config.model) {
-        Model::open(&config.model)?
+        Model::open_with(&config.model, &config.fault)?
     } else {
-        Model::load(&from_file(Path::new(&config.model)))?
+        Model::load_with(&from_file(Path::new(&config.model)), &config.fault)?
     };
+    let motor: estimator::MotorSettings = file.get()?;
+    check_against_motor(&config, &model, &motor).map_err(SettingsError::Conflict)?;
     let unknown_bound = match config.unknown_mahalanobis2 {
         Some(b) if !from_flag("unknown_probability") => b,
         _ => model.chi2_bound(config.unknown_probability),
@@ -318,6 +340,46 @@ pub fn resolve(
         screen: config.screen.resolve(),
         config,
     })
+}
+
+/// Why `model` (named `config.model`) cannot diagnose what the estimator
+/// makes with `motor`, one line naming the keys.
+fn check_against_motor(
+    config: &ClassifierConfig,
+    model: &Model,
+    motor: &estimator::MotorSettings,
+) -> Result<(), String> {
+    let key = format!("[classifier] model = {:?}", config.model);
+    if !motor.thermal_model
+        && let Some(f) = model.features().iter().find(|f| f.needs_thermal_model())
+    {
+        let plain: Vec<&str> = [Feature::R, Feature::RNorm, Feature::IMean, Feature::DeltaI]
+            .iter()
+            .map(|f| f.column())
+            .collect();
+        return Err(format!(
+            "{key} classifies on {}, which the estimator does not produce with [motor] thermal_model = false: set thermal_model = true, or choose a model on {} (e.g. model = \"paper\")",
+            f.column(),
+            plain.join(" / ")
+        ));
+    }
+    match model.healthy() {
+        None if !config.fault.is_empty() => Err(format!(
+            "[[classifier.fault]] is given, but {key} has its own [[class]] entries: fault signatures make the classes of a commissioned model ([healthy], fdi commission); remove them or choose a commissioned model"
+        )),
+        Some(h) => {
+            let coil = motor.thermal.coil_r20_ohm;
+            if (h.coil_r20_ohm - coil).abs() > 1e-6 * coil.abs() {
+                Err(format!(
+                    "{key} was commissioned with [healthy] coil_r20_ohm = {}, but [motor] coil_r20_ohm = {coil}: the model is another coil's; commission this motor again, or set [motor] coil_r20_ohm = {}",
+                    h.coil_r20_ohm, h.coil_r20_ohm
+                ))
+            } else {
+                Ok(())
+            }
+        }
+        None => Ok(()),
+    }
 }
 
 #[cfg(test)]
@@ -469,6 +531,98 @@ mod tests {
         assert_eq!(sut.origin_of(&["classifier", "lossless"]), Origin::Default);
         let t: ClassifierConfig = sut.get().unwrap();
         assert_eq!((t.hold_estimates, t.screen), (3, ScreenMode::Off));
+    }
+
+    fn commissioned_file(dir: &Path, coil_r20_ohm: f64) -> PathBuf {
+        let h = crate::model::HealthyModel {
+            features: vec![Feature::DeltaR, Feature::DeltaI],
+            mean: vec![0.0, 0.0],
+            covariance: vec![vec![4e-4, 0.0], vec![0.0, 1e-4]],
+            samples: 1000,
+            coil_r20_ohm,
+            i_healthy_a: 2.0,
+            rpm_min: 900.0,
+            rpm_max: 1500.0,
+            description: None,
+        };
+        let path = dir.join("m1.model.toml");
+        std::fs::write(&path, h.to_toml()).unwrap();
+        path
+    }
+
+    fn refusal(text: &str) -> String {
+        let e = resolve(&file(text), &args("m"), Path::new("/s")).unwrap_err();
+        assert!(matches!(e, SettingsError::Conflict(_)), "{e:?}");
+        let e = e.to_string();
+        assert!(!e.contains('\n'), "one line: {e}");
+        e
+    }
+
+    #[test]
+    fn a_model_on_a_feature_the_estimator_does_not_produce_is_refused() {
+        let e = refusal("[motor]\nthermal_model = false\n");
+        assert!(
+            e.starts_with("[classifier] model = \"default\" classifies on r20_norm_ohm, which the estimator does not produce with [motor] thermal_model = false: set thermal_model = true"),
+            "{e}"
+        );
+        assert!(e.contains("model = \"paper\""), "{e}");
+        // the paper's model is on R̂ normalised: fine without the thermal model
+        let f = file("[motor]\nthermal_model = false\n[classifier]\nmodel = \"paper\"\n");
+        assert_eq!(resolve(&f, &args("m"), Path::new("/s")).unwrap().model.name(), "paper");
+    }
+
+    #[test]
+    fn fault_signatures_for_a_model_of_classes_are_refused() {
+        let e = refusal("[[classifier.fault]]\nname = \"bad joint\"\ndelta_r_ohm = 0.3\n");
+        assert!(
+            e.starts_with("[[classifier.fault]] is given, but [classifier] model = \"default\" has its own [[class]] entries"),
+            "{e}"
+        );
+        let e = resolve(
+            &file("[[classifier.fault]]\nname = \"nothing\"\n"),
+            &args("m"),
+            Path::new("/s"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("[classifier] fault \"nothing\": give delta_r_ohm"), "{e}");
+        let e = resolve(
+            &file("[[classifier.fault]]\nname = \"x\"\ndelta_r = 1.0\n"),
+            &args("m"),
+            Path::new("/s"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("delta_r") && !e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn a_commissioned_model_takes_the_fault_list_and_must_fit_the_coil() {
+        let dir = tempfile::tempdir().unwrap();
+        let model = commissioned_file(dir.path(), 1.2);
+        let m = model.display();
+        let e = refusal(&format!("[classifier]\nmodel = \"{m}\"\n"));
+        assert!(
+            e.contains(&format!("[classifier] model = \"{m}\" was commissioned with [healthy] coil_r20_ohm = 1.2, but [motor] coil_r20_ohm = 2.0793")),
+            "{e}"
+        );
+        let f = file(&format!(
+            "[motor]\ncoil_r20_ohm = 1.2\n[classifier]\nmodel = \"{m}\"\n[[classifier.fault]]\nname = \"bad joint\"\ndelta_r_ohm = 0.3\n[[classifier.fault]]\nname = \"jam\"\ndelta_i_a = 0.5\n"
+        ));
+        let sut = resolve(&f, &args("m"), Path::new("/s")).unwrap();
+        let names: Vec<&str> =
+            (0..sut.model.n_classes()).map(|i| sut.model.class_name(i)).collect();
+        assert_eq!(names, ["fault free", "bad joint", "jam"]);
+        assert_eq!(sut.model.class(2).mean, [0.0, 0.5]);
+        assert_eq!(sut.config.fault.len(), 2);
+        // without a list: the paper's classes, scaled
+        let f = file(&format!("[motor]\ncoil_r20_ohm = 1.2\n[classifier]\nmodel = \"{m}\"\n"));
+        assert_eq!(resolve(&f, &args("m"), Path::new("/s")).unwrap().model.n_classes(), 5);
+        // ΔR̂ needs the thermal model too
+        let e = refusal(&format!(
+            "[motor]\ncoil_r20_ohm = 1.2\nthermal_model = false\n[classifier]\nmodel = \"{m}\"\n"
+        ));
+        assert!(e.contains("classifies on delta_r_ohm"), "{e}");
     }
 
     #[test]

@@ -5,14 +5,22 @@
 //! N(μᵢ, Σᵢ + P̂) with the estimate's own variance P̂ (see
 //! [`crate::GaussianBayes::classify_with`]). Its instant decision is
 //!
-//! - no class (`changing`) if the estimator has just detected a change, if
-//!   the features or their variances are not yet known, or if no class's posterior reaches
+//! - no class (`changing`) if the estimator has just detected a change
+//!   ([`why::CHANGE`]), if the features or their variances (or, for a
+//!   commissioned model, the mean speed) are not yet known
+//!   ([`why::NOT_YET`]), or if no class's posterior reaches
 //!   `[classifier] credible_posterior` while the estimate is young (less
-//!   than `settle_ms` since the last change);
-//! - `unknown` if even the nearest class is farther than the χ² bound, or
-//!   if the estimate has settled and still no class is credible (it lies
-//!   between classes: a fault the model does not know);
-//! - else the most probable class.
+//!   than `settle_ms` since the last change, [`why::SETTLING`]);
+//! - `unknown` if a commissioned model never saw the motor at this mean
+//!   speed ([`Model::speed_range`], [`why::SPEED`]), if even the nearest
+//!   class is farther than the χ² bound ([`why::FAR`]), or if the estimate
+//!   has settled and still no class is credible (it lies between classes:
+//!   a fault the model does not know, [`why::BETWEEN`]);
+//! - else the most probable class ([`why::NONE`]).
+//!
+//! [`Diagnosis::why`] says which; every diagnosis carries the estimate's
+//! [`MotorState`], so the size of the departure (ΔR̂, Δī and their sd)
+//! whatever the class.
 //!
 //! A detected change ends the reported class at once (state `changing`);
 //! a class is reported once its instant decision has held `hold` times.
@@ -39,7 +47,7 @@
 use shared::line::{LineQuality, LineQualitySettings};
 use shared::{
     CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, LinkHealth, MAX_CLASSES,
-    MotorState,
+    MotorState, why,
 };
 
 use crate::bayes::Classification;
@@ -61,6 +69,8 @@ pub struct Diagnoser {
     stale: bool,
     credible: f64,
     settle_estimates: u64,
+    /// The model's speed range (rpm), for a commissioned one.
+    speed: Option<(f64, f64)>,
     line: LineQuality,
     undetected_max: f64,
     degraded: bool,
@@ -84,6 +94,7 @@ impl Diagnoser {
         let d = ClassifierConfig::default();
         let period_ms = u64::from(shared::protocol::DEFAULT_PERIOD_MS);
         let sut = Self {
+            speed: model.speed_range(),
             model,
             bound,
             hysteresis: Hysteresis::new(hold),
@@ -113,23 +124,40 @@ impl Diagnoser {
         self
     }
 
-    /// The instant decision of `c` for estimate `e` (module docs).
-    fn decide(&self, e: &Estimate, x: &[f64; 2], x_var: &[f64; 2], c: &Classification) -> i32 {
+    /// The instant decision of `c` for estimate `e`, and why it names no
+    /// class (module docs).
+    fn decide(
+        &self,
+        e: &Estimate,
+        x: &[f64; 2],
+        x_var: &[f64; 2],
+        c: &Classification,
+    ) -> (i32, u8) {
         let d = self.model.dim();
-        let known = x[..d].iter().chain(&x_var[..d]).all(|v| v.is_finite());
-        if e.motor.since_change == 0 || !known {
-            return CLASS_NONE;
+        if e.motor.since_change == 0 {
+            return (CLASS_NONE, why::CHANGE);
+        }
+        if !x[..d].iter().chain(&x_var[..d]).all(|v| v.is_finite()) {
+            return (CLASS_NONE, why::NOT_YET);
+        }
+        if let Some((lo, hi)) = self.speed {
+            let rpm = e.motor.rpm_mean;
+            if rpm.is_nan() {
+                return (CLASS_NONE, why::NOT_YET);
+            }
+            if !(lo..=hi).contains(&rpm) {
+                return (CLASS_UNKNOWN, why::SPEED);
+            }
         }
         let instant = c.instant_class(self.bound);
         if instant == CLASS_UNKNOWN {
-            return CLASS_UNKNOWN;
-        }
-        if c.posteriors[instant as usize] >= self.credible {
-            instant
+            (CLASS_UNKNOWN, why::FAR)
+        } else if c.posteriors[instant as usize] >= self.credible {
+            (instant, why::NONE)
         } else if e.motor.since_change >= self.settle_estimates {
-            CLASS_UNKNOWN
+            (CLASS_UNKNOWN, why::BETWEEN)
         } else {
-            CLASS_NONE
+            (CLASS_NONE, why::SETTLING)
         }
     }
 
@@ -209,7 +237,7 @@ impl Diagnoser {
         }
         let (x, x_var) = self.model.features_of(e);
         let c = self.model.classify_values(&x, &x_var);
-        let instant = self.decide(e, &x, &x_var, &c);
+        let (instant, why) = self.decide(e, &x, &x_var, &c);
         let stale = self.since_update >= self.stale_after_estimates;
         let (reported, state) = if stale {
             self.enter_stale();
@@ -236,7 +264,8 @@ impl Diagnoser {
             reported_class: reported,
             instant_class: instant,
             state: state as u8,
-            _pad: [0; 3],
+            why,
+            _pad: [0; 2],
             posteriors,
             mahalanobis2: c.mahalanobis2,
             features: [x[0], if self.model.dim() > 1 { x[1] } else { f64::NAN }],
@@ -281,6 +310,7 @@ impl Diagnoser {
             reported_class: CLASS_NONE,
             instant_class: CLASS_NONE,
             state: DiagnosisState::Stale as u8,
+            why: why::NONE,
             n_classes: self.model.n_classes() as u32,
             ber: self.line.ber(),
             undetected_rate: self.line.undetected_per_frame(),
@@ -448,6 +478,81 @@ mod tests {
         off.on_link(&link(0, 0, 0));
         assert_eq!(off.on_link(&link(100, 5000, 100)), None);
         assert!(!off.is_degraded());
+    }
+
+    fn commissioned() -> Model {
+        let h = crate::model::HealthyModel {
+            features: vec![crate::Feature::DeltaR, crate::Feature::DeltaI],
+            mean: vec![0.0, 0.0],
+            covariance: vec![vec![9e-4, 0.0], vec![0.0, 1e-4]],
+            samples: 1000,
+            coil_r20_ohm: 2.0793,
+            i_healthy_a: 0.6192,
+            rpm_min: 300.0,
+            rpm_max: 420.0,
+            description: None,
+        };
+        Model::commissioned(&h, &[]).unwrap()
+    }
+
+    fn departure(seq: u64, dr: f64, rpm: f64, since_change: u64) -> Estimate {
+        let mut e = estimate(seq, 2.18);
+        e.motor.delta_r_ohm = dr;
+        e.motor.delta_r_sd = 0.005;
+        e.motor.delta_i_a = 0.0;
+        e.motor.delta_i_sd = 0.005;
+        e.motor.rpm_mean = rpm;
+        e.motor.since_change = since_change;
+        e
+    }
+
+    #[test]
+    fn a_speed_the_motor_was_not_commissioned_at_is_unknown() {
+        let model = commissioned();
+        let bound = model.chi2_bound(0.999);
+        let mut sut = Diagnoser::new(model, bound, 1);
+        // class 1 is +0.165 Ω in series on the paper motor
+        for (rpm, want) in [(360.0, (1, why::NONE)), (300.0 - 19.0, (1, why::NONE))] {
+            let (d, _) = sut.diagnose(&departure(1, 0.165, rpm, u64::MAX), 1);
+            assert_eq!((d.instant_class, d.why), want, "{rpm} rpm");
+        }
+        // past the margin (20 rpm, more than 5 % of the 120 rpm span), either side
+        for rpm in [279.0, 441.0, 3000.0] {
+            let (d, _) = sut.diagnose(&departure(2, 0.165, rpm, u64::MAX), 1);
+            assert_eq!((d.instant_class, d.why), (CLASS_UNKNOWN, why::SPEED), "{rpm} rpm");
+            assert_eq!(d.state(), DiagnosisState::Unknown);
+            assert_eq!(d.motor.delta_r_ohm, 0.165, "the size whatever the class");
+        }
+        let (d, _) = sut.diagnose(&departure(3, 0.165, f64::NAN, u64::MAX), 1);
+        assert_eq!((d.instant_class, d.why), (CLASS_NONE, why::NOT_YET));
+    }
+
+    #[test]
+    fn every_decision_without_a_class_says_why() {
+        let model = commissioned();
+        let bound = model.chi2_bound(0.999);
+        let mut sut = Diagnoser::new(model, bound, 1).with_credibility(0.95, 10_000, 20);
+        let mut why_of = |e: Estimate| {
+            let (d, _) = sut.diagnose(&e, 1);
+            (d.instant_class, d.why, shared::why::text(d.why))
+        };
+        assert_eq!(why_of(departure(0, 0.0, 360.0, 0)).1, why::CHANGE);
+        assert_eq!(why_of(departure(1, f64::NAN, 360.0, 1)).1, why::NOT_YET);
+        // halfway between +0.165 and +0.316 Ω: young, then settled
+        let half = 0.5 * (0.165 + 0.316);
+        assert_eq!(
+            why_of(departure(2, half, 360.0, 10)),
+            (CLASS_NONE, why::SETTLING, "no class credible while the estimate settles")
+        );
+        assert_eq!(
+            why_of(departure(3, half, 360.0, 500)),
+            (CLASS_UNKNOWN, why::BETWEEN, "between classes")
+        );
+        assert_eq!(
+            why_of(departure(4, 5.0, 360.0, 500)),
+            (CLASS_UNKNOWN, why::FAR, "far from every class")
+        );
+        assert_eq!(why_of(departure(5, 0.0, 360.0, 500)), (0, why::NONE, ""));
     }
 
     #[test]

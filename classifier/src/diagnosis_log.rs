@@ -2,7 +2,9 @@
 //! diagnosis path by a [`runtime::LogThread`] into a rotating
 //! [`runtime::RotatingLog`].
 //!
-//! Columns: `seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,…,p{n−1},latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns,state`.
+//! Columns: `seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,…,p{n−1},latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns,state`,
+//! then `r20_norm_ohm,i_mean_a,winding_c,x0,x0_sd,x1,x1_sd,since_change_s,changes,change_level`,
+//! then `delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why`.
 //!
 //! - `class`: the reported class (after hysteresis): its number, `unknown`
 //!   (the nearest class is past the χ² bound), or `none` (no class is
@@ -18,6 +20,13 @@
 //!   CLOCK_MONOTONIC sample instant, for joining with other records.
 //! - `latency_us`: sample instant to diagnosis published, end to end (SPEC §6).
 //! - Empty `motor_time_s` / `latency_us` where a stamp is missing (0).
+//! - `delta_r_ohm`, `delta_i_a`: the size of the departure from the healthy
+//!   motor whatever the class (ΔR̂ in Ω, Δī in A, [`shared::MotorState`]),
+//!   `delta_r_sd`, `delta_i_sd` their standard deviations; empty where
+//!   unknown.
+//! - `why`: why the instant decision named no class, as a sentence
+//!   ([`shared::why::text`], CSV-quoted if it needs to be); empty when it
+//!   named one.
 //!
 //! Whole lines only, in every file, current or rotated; a torn last line
 //! (power loss) is cut at open; a file with another header (another model
@@ -44,6 +53,7 @@ pub fn header(n_classes: usize) -> String {
     h.push_str(
         ",r20_norm_ohm,i_mean_a,winding_c,x0,x0_sd,x1,x1_sd,since_change_s,changes,change_level",
     );
+    h.push_str(",delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why");
     h
 }
 
@@ -108,7 +118,31 @@ pub fn format_row(
     push_int(buf, d.changes);
     buf.push(b',');
     push_fixed(buf, d.motor.change_level[0].max(d.motor.change_level[1]), 3);
+    // the departure's size, whatever the class, and why no class
+    let m = &d.motor;
+    for v in [m.delta_r_ohm, m.delta_r_sd, m.delta_i_a, m.delta_i_sd] {
+        push_num(buf, v, 6);
+    }
+    buf.push(b',');
+    push_text(buf, shared::why::text(d.why));
     buf.push(b'\n');
+}
+
+/// `text` as a CSV field: quoted, its quotes doubled, if it holds a comma,
+/// a quote or a line break.
+fn push_text(buf: &mut Vec<u8>, text: &str) {
+    if !text.contains([',', '"', '\n', '\r']) {
+        buf.extend_from_slice(text.as_bytes());
+        return;
+    }
+    buf.push(b'"');
+    for b in text.bytes() {
+        if b == b'"' {
+            buf.push(b'"');
+        }
+        buf.push(b);
+    }
+    buf.push(b'"');
 }
 
 fn push_num(buf: &mut Vec<u8>, v: f64, decimals: usize) {
@@ -309,6 +343,35 @@ mod tests {
         assert_eq!(since(0.01), "5.00");
     }
 
+    #[test]
+    fn the_size_and_why_are_the_last_columns() {
+        let h = header(5);
+        assert!(
+            h.ends_with(",change_level,delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why"),
+            "appended after the columns before: {h}"
+        );
+        let mut d = diagnosis(3, CLASS_UNKNOWN);
+        d.why = shared::why::BETWEEN;
+        d.motor.delta_r_ohm = 0.61;
+        d.motor.delta_r_sd = 0.02;
+        d.motor.delta_i_a = -0.0004;
+        d.motor.delta_i_sd = f64::NAN;
+        let row = |d: &Diagnosis| {
+            let mut buf = Vec::new();
+            format_row(&mut buf, d, 1.0, 5, 0.02);
+            let text = String::from_utf8(buf).unwrap();
+            let cells: Vec<String> = text.trim_end().split(',').map(str::to_owned).collect();
+            assert_eq!(cells.len(), h.split(',').count(), "{text}");
+            cells[cells.len() - 5..].to_vec()
+        };
+        assert_eq!(row(&d), ["0.610000", "0.020000", "-0.000400", "", "between classes"]);
+        d.why = shared::why::NONE;
+        assert_eq!(row(&d)[4], "", "empty when a class is named");
+        let mut quoted = Vec::new();
+        push_text(&mut quoted, "a, \"b\"");
+        assert_eq!(quoted, b"\"a, \"\"b\"\"\"");
+    }
+
     /// The row as it was written with `write!` before [`format_row`] had
     /// its own number formatting: the bytes must not change.
     fn reference_row(buf: &mut Vec<u8>, d: &Diagnosis, motor_time_s: f64, n_classes: usize) {
@@ -367,12 +430,22 @@ mod tests {
                 d.motor.since_change as f64 * shared::protocol::DEFAULT_PERIOD_S
             );
         }
-        let _ = writeln!(
+        let _ = write!(
             buf,
             ",{},{:.3}",
             d.changes,
             d.motor.change_level[0].max(d.motor.change_level[1])
         );
+        let m = &d.motor;
+        for v in [m.delta_r_ohm, m.delta_r_sd, m.delta_i_a, m.delta_i_sd] {
+            num(buf, v, 6);
+        }
+        let w = shared::why::text(d.why);
+        let _ = if w.contains(',') {
+            writeln!(buf, ",\"{}\"", w.replace('"', "\"\""))
+        } else {
+            writeln!(buf, ",{w}")
+        };
     }
 
     fn any_f64() -> impl proptest::strategy::Strategy<Value = f64> {
@@ -402,7 +475,8 @@ mod tests {
             state in 0u8..6,
             posteriors in proptest::collection::vec(any_f64(), 8),
             r2 in proptest::collection::vec(any_f64(), 8),
-            rest in proptest::collection::vec(any_f64(), 9),
+            rest in proptest::collection::vec(any_f64(), 14),
+            why in 0u8..8,
             sample_ns in proptest::num::u64::ANY,
             latency_ns in 0u64..100_000_000,
             since_change in proptest::num::u64::ANY,
@@ -410,7 +484,8 @@ mod tests {
         ) {
             let mut d = Diagnosis {
                 seq,
-                motor: shared::MotorState { r_ohm: r, ke_v_per_rpm: ke, r20_norm_ohm: rest[0], i_mean_a: rest[1], winding_c: rest[2], change_level: [rest[7], rest[8]], since_change: if since_change % 3 == 0 { u64::MAX } else { since_change % 1_000_000_000 } },
+                motor: shared::MotorState { r_ohm: r, ke_v_per_rpm: ke, r20_norm_ohm: rest[0], i_mean_a: rest[1], winding_c: rest[2], change_level: [rest[7], rest[8]], since_change: if since_change % 3 == 0 { u64::MAX } else { since_change % 1_000_000_000 }, delta_r_ohm: rest[9], delta_r_sd: rest[10], delta_i_a: rest[11], delta_i_sd: rest[12], rpm_mean: rest[13] },
+                why,
                 n_classes,
                 reported_class: reported,
                 instant_class: instant,

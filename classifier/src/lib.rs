@@ -12,7 +12,9 @@
 //! estimate on `fdi/<instance>/diagnosis`, with the estimate's stamps plus
 //! its own. It depends on no other process crate, only on [`shared`] (the
 //! wire contract) and [`runtime`] (the process skeleton, configuration,
-//! storage).
+//! storage), and reads the `[motor]` table through [`estimator`]'s own
+//! settings struct, to refuse a model on a feature the estimator does not
+//! produce.
 //!
 //! Principal types:
 //! - [`GaussianBayes`]: the classifier over `D` features, const-generic, on
@@ -20,7 +22,10 @@
 //!   (eq. 20, by log-sum-exp) and squared Mahalanobis distances.
 //! - [`Model`]: features, classes, means, covariances, priors — from a TOML
 //!   model file ([`model`] documents the format) or built in
-//!   ([`Model::paper`], Table 4 on R).
+//!   ([`Model::paper`], Table 4 on R); or commissioned
+//!   ([`Model::commissioned`]): a [`HealthyModel`] (the healthy motor's
+//!   features, what `fdi commission` writes) and its fault classes as
+//!   departures from it ([`FaultSignature`], `[[classifier.fault]]`).
 //! - [`Hysteresis`]: a class is reported only once it has held for a number
 //!   of consecutive estimates; before that [`shared::CLASS_NONE`].
 //! - [`Diagnoser`]: [`shared::Estimate`] → [`shared::Diagnosis`]: model,
@@ -74,7 +79,10 @@ pub use diagnosis_log::{DiagnosisLog, LogItem};
 pub use error::{ClassDefect, CsvError, LogError, ModelError, OfflineError, RunError, TrainError};
 pub use fmt::class_label;
 pub use hysteresis::Hysteresis;
-pub use model::{ClassEntry, ClassView, Feature, Model};
+pub use model::{
+    ClassEntry, ClassView, FaultSignature, Feature, HealthyModel, Model, SPEED_MARGIN_FRACTION,
+    SPEED_MARGIN_MIN_RPM,
+};
 pub use offline::{classify_file, classify_stream};
 pub use run::run;
 pub use screen::{Counters, History, Monitor, Percentiles, View, dashboard};

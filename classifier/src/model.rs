@@ -6,7 +6,8 @@
 //!
 //! ```toml
 //! # optional; the default is ["r_ohm"], or ["r_ohm", "ke_v_per_rpm"] for
-//! # 2-element means. Feature names: r_ohm (or r), ke_v_per_rpm (or ke).
+//! # 2-element means. Feature names: r_ohm (or r), ke_v_per_rpm (or ke),
+//! # r_norm_ohm, r20_ohm, r20_norm_ohm, i_mean_a, delta_r_ohm, delta_i_a.
 //! features = ["r_ohm", "ke_v_per_rpm"]
 //! description = "trained on bench run 7"   # optional
 //!
@@ -23,6 +24,43 @@
 //! mean = [2.3264, 0.0297]
 //! covariance = [[6.4188e-4, 0.0], [0.0, 5.8079e-9]]
 //! ```
+//!
+//! # Commissioned model file
+//!
+//! What `fdi commission` writes from a healthy run ([`HealthyModel`]):
+//! instead of `[[class]]` entries, the healthy motor's distribution of the
+//! features and the references its fault classes are scaled by.
+//!
+//! ```toml
+//! # optional; the default is ["delta_r_ohm", "delta_i_a"] (["delta_r_ohm"]
+//! # for a 1-element mean)
+//! features = ["delta_r_ohm", "delta_i_a"]
+//! description = "commissioned on motor0"   # optional
+//!
+//! [healthy]
+//! mean = [0.0004, -0.0021]                        # d values
+//! covariance = [[4.0e-5, 0.0], [0.0, 9.0e-5]]     # d × d, symmetric positive definite
+//! samples = 60000                                 # estimates behind the numbers
+//! coil_r20_ohm = 2.0793    # Ω, the healthy coil's R₂₀ ([motor] coil_r20_ohm when commissioned)
+//! i_healthy_a = 0.6192     # A, the healthy mean current during commissioning
+//! rpm_min = 300.0          # rpm, the operating range seen
+//! rpm_max = 420.0
+//! ```
+//!
+//! Its classes ([`Model::commissioned`]): class 0 is the healthy motor,
+//! `fault free`, with that mean and covariance; then one class per fault
+//! signature (`[[classifier.fault]]`, [`FaultSignature`]) in the order
+//! given, each with the healthy covariance and mean = healthy mean + the
+//! signature: `delta_r_ohm` moves the resistance features (`r_ohm`,
+//! `r_norm_ohm`, `r20_ohm`, `r20_norm_ohm`, `delta_r_ohm`), `delta_i_a` the
+//! current features (`i_mean_a`, `delta_i_a`); a component the model has no
+//! feature for is ignored, a missing one is 0. Without a fault list the
+//! classes are the paper's four scaled to this motor
+//! ([`shared::paper::RELATIVE_SIGNATURES`] × (`coil_r20_ohm`,
+//! `i_healthy_a`)), those that move none of the model's features left out.
+//! Priors are equal. An estimate whose mean speed is outside
+//! [`rpm_min`, `rpm_max`] widened by [`HealthyModel::speed_range`]'s margin
+//! is `unknown`: the model has not seen the motor there.
 
 use std::path::Path;
 
@@ -48,12 +86,26 @@ pub enum Feature {
     R20Norm,
     /// Mean motor current Ī (A), column `i_mean_a`: the load.
     IMean,
+    /// ΔR̂, the resistance beyond the healthy coil's \[Ω\], column
+    /// `delta_r_ohm` (the thermal model's).
+    DeltaR,
+    /// Δī, the mean current beyond the healthy motor's at this speed and
+    /// acceleration (A), column `delta_i_a`.
+    DeltaI,
 }
 
 impl Feature {
     /// Every feature.
-    pub const ALL: [Self; 6] =
-        [Self::R, Self::Ke, Self::RNorm, Self::R20, Self::R20Norm, Self::IMean];
+    pub const ALL: [Self; 8] = [
+        Self::R,
+        Self::Ke,
+        Self::RNorm,
+        Self::R20,
+        Self::R20Norm,
+        Self::IMean,
+        Self::DeltaR,
+        Self::DeltaI,
+    ];
 
     /// Its column name in estimate CSV files and the model file.
     pub const fn column(self) -> &'static str {
@@ -64,10 +116,12 @@ impl Feature {
             Self::R20 => "r20_ohm",
             Self::R20Norm => "r20_norm_ohm",
             Self::IMean => "i_mean_a",
+            Self::DeltaR => "delta_r_ohm",
+            Self::DeltaI => "delta_i_a",
         }
     }
 
-    /// Its column or short name (`r`, `ke`, `r20`, `r20n`, `i`).
+    /// Its column or short name (`r`, `ke`, `r20`, `r20n`, `i`, `dr`, `di`).
     pub fn parse(s: &str) -> Option<Self> {
         match s.trim() {
             "r_ohm" | "r" | "R" => Some(Self::R),
@@ -76,6 +130,8 @@ impl Feature {
             "r20_ohm" | "r20" => Some(Self::R20),
             "r20_norm_ohm" | "r20n" => Some(Self::R20Norm),
             "i_mean_a" | "i" | "i_mean" => Some(Self::IMean),
+            "delta_r_ohm" | "dr" => Some(Self::DeltaR),
+            "delta_i_a" | "di" => Some(Self::DeltaI),
             _ => None,
         }
     }
@@ -108,6 +164,25 @@ impl Feature {
             Self::R20 => (e.r20_ohm, e.r20_var),
             Self::R20Norm => (e.motor.r20_norm_ohm, e.r20_norm_var),
             Self::IMean => (e.motor.i_mean_a, e.i_mean_var),
+            Self::DeltaR => (e.motor.delta_r_ohm, e.motor.delta_r_sd * e.motor.delta_r_sd),
+            Self::DeltaI => (e.motor.delta_i_a, e.motor.delta_i_sd * e.motor.delta_i_sd),
+        }
+    }
+
+    /// Whether the estimator produces it only with `[motor] thermal_model
+    /// = true` (R̂ referred to 20 °C needs the winding's temperature).
+    pub const fn needs_thermal_model(self) -> bool {
+        matches!(self, Self::R20 | Self::R20Norm | Self::DeltaR)
+    }
+
+    /// How far a fault of signature (`delta_r_ohm`, `delta_i_a`) moves this
+    /// feature's mean: a resistance feature by ΔR (a resistance in series
+    /// adds to R̂ at any temperature), a current feature by Δī, K̂_E not.
+    const fn shift(self, delta_r_ohm: f64, delta_i_a: f64) -> f64 {
+        match self {
+            Self::Ke => 0.0,
+            Self::IMean | Self::DeltaI => delta_i_a,
+            Self::R | Self::RNorm | Self::R20 | Self::R20Norm | Self::DeltaR => delta_r_ohm,
         }
     }
 }
@@ -148,6 +223,7 @@ pub struct Model {
     features: Vec<Feature>,
     class_names: Vec<String>,
     samples: Vec<Option<u64>>,
+    healthy: Option<HealthyModel>,
     inner: Inner,
 }
 
@@ -177,8 +253,201 @@ struct ModelFile {
     description: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     features: Option<Vec<String>>,
-    #[serde(rename = "class", default)]
+    #[serde(rename = "class", default, skip_serializing_if = "Vec::is_empty")]
     classes: Vec<ClassEntry>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    healthy: Option<HealthyEntry>,
+}
+
+/// The `[healthy]` table of a commissioned model file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HealthyEntry {
+    mean: Vec<f64>,
+    covariance: Vec<Vec<f64>>,
+    samples: u64,
+    coil_r20_ohm: f64,
+    i_healthy_a: f64,
+    rpm_min: f64,
+    rpm_max: f64,
+}
+
+/// One fault class as a departure from the healthy motor, in physical
+/// units: a `[[classifier.fault]]` table. A commissioned model
+/// ([`Model::commissioned`]) makes it a class with mean = healthy mean +
+/// this signature; at least one of the two departures is given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FaultSignature {
+    /// The class's name, for the screen and the plant.
+    pub name: String,
+    /// Ω, resistance added in series with the winding (it does not heat
+    /// with it): a bad joint, a cable.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_r_ohm: Option<f64>,
+    /// A, extra mean motor current the fault draws at the same speed and
+    /// acceleration: a load torque ΔT gives ΔT / K_T.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_i_a: Option<f64>,
+}
+
+impl FaultSignature {
+    /// Why this signature cannot make a class, naming the key.
+    pub fn check(&self) -> Result<(), String> {
+        let name = &self.name;
+        if name.trim().is_empty() {
+            return Err("fault: name is empty; give each [[classifier.fault]] a name".to_owned());
+        }
+        if self.delta_r_ohm.is_none() && self.delta_i_a.is_none() {
+            return Err(format!(
+                "fault \"{name}\": give delta_r_ohm (Ω in series) or delta_i_a (A of extra mean current), or both"
+            ));
+        }
+        for (key, v) in [("delta_r_ohm", self.delta_r_ohm), ("delta_i_a", self.delta_i_a)] {
+            if let Some(v) = v
+                && !v.is_finite()
+            {
+                return Err(format!("fault \"{name}\": {key} = {v}: give a finite number"));
+            }
+        }
+        Ok(())
+    }
+
+    /// (ΔR, Δī), a missing departure 0.
+    fn departures(&self) -> (f64, f64) {
+        (self.delta_r_ohm.unwrap_or(0.0), self.delta_i_a.unwrap_or(0.0))
+    }
+}
+
+/// Margin of the commissioned speed range, as a fraction of its span …
+pub const SPEED_MARGIN_FRACTION: f64 = 0.05;
+/// … and at least this (rpm): a range of a single speed still takes the
+/// speed's wander at a set-point.
+pub const SPEED_MARGIN_MIN_RPM: f64 = 20.0;
+
+/// A healthy motor as commissioned: the distribution of the model's
+/// features over a healthy run, and the references that scale relative
+/// signatures. What `fdi commission` writes ([`HealthyModel::to_toml`]) and
+/// a commissioned model file reads back ([`Model::commissioned`] makes its
+/// classes).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HealthyModel {
+    /// The features (1 or 2), normally `[DeltaR, DeltaI]`.
+    pub features: Vec<Feature>,
+    /// μ of the healthy motor, one value per feature.
+    pub mean: Vec<f64>,
+    /// Σ of the healthy motor, d rows of d values.
+    pub covariance: Vec<Vec<f64>>,
+    /// Estimates behind the numbers.
+    pub samples: u64,
+    /// Ω, the healthy coil's R₂₀ (`[motor] coil_r20_ohm`): scales the
+    /// paper's relative resistance changes.
+    pub coil_r20_ohm: f64,
+    /// A, the healthy mean current during commissioning: scales the
+    /// paper's relative current changes.
+    pub i_healthy_a: f64,
+    /// rpm, the lowest mean speed seen while commissioning.
+    pub rpm_min: f64,
+    /// rpm, the highest.
+    pub rpm_max: f64,
+    /// The file's `description`.
+    pub description: Option<String>,
+}
+
+impl HealthyModel {
+    /// The commissioned model file (module docs).
+    pub fn to_toml(&self) -> String {
+        let file = ModelFile {
+            description: self.description.clone(),
+            features: Some(self.features.iter().map(|f| f.column().to_owned()).collect()),
+            classes: Vec::new(),
+            healthy: Some(HealthyEntry {
+                mean: self.mean.clone(),
+                covariance: self.covariance.clone(),
+                samples: self.samples,
+                coil_r20_ohm: self.coil_r20_ohm,
+                i_healthy_a: self.i_healthy_a,
+                rpm_min: self.rpm_min,
+                rpm_max: self.rpm_max,
+            }),
+        };
+        let body = toml::to_string(&file).expect("a healthy model serialises");
+        format!(
+            "# FDI classifier model, commissioned: the healthy motor; its fault classes are [[classifier.fault]] (or the paper's, scaled) added to it.\n{body}"
+        )
+    }
+
+    /// The mean speeds (rpm) a diagnosis may name a class at:
+    /// [`HealthyModel::rpm_min`, `rpm_max`] widened on each side by
+    /// [`SPEED_MARGIN_FRACTION`] of its span, at least
+    /// [`SPEED_MARGIN_MIN_RPM`].
+    pub fn speed_range(&self) -> (f64, f64) {
+        let margin =
+            (SPEED_MARGIN_FRACTION * (self.rpm_max - self.rpm_min)).max(SPEED_MARGIN_MIN_RPM);
+        (self.rpm_min - margin, self.rpm_max + margin)
+    }
+
+    fn check(&self) -> Result<(), String> {
+        for (key, v) in [("coil_r20_ohm", self.coil_r20_ohm), ("i_healthy_a", self.i_healthy_a)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(format!("[healthy] {key} = {v}: must be a positive number"));
+            }
+        }
+        let (lo, hi) = (self.rpm_min, self.rpm_max);
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err(format!(
+                "[healthy] rpm_min = {lo}, rpm_max = {hi}: give the speed range seen, rpm_min ≤ rpm_max"
+            ));
+        }
+        Ok(())
+    }
+
+    /// The classes: the healthy one, then one per signature (module docs).
+    fn entries(&self, faults: &[FaultSignature]) -> Result<Vec<ClassEntry>, String> {
+        let class = |name: &str, (dr, di): (f64, f64)| ClassEntry {
+            name: Some(name.to_owned()),
+            prior: None,
+            mean: self.mean.iter().zip(&self.features).map(|(m, f)| m + f.shift(dr, di)).collect(),
+            covariance: self.covariance.clone(),
+            samples: None,
+        };
+        let moves = |(dr, di): (f64, f64)| self.features.iter().any(|f| f.shift(dr, di) != 0.0);
+        let mut entries = vec![ClassEntry {
+            samples: Some(self.samples),
+            ..class(PAPER_CLASS_NAMES[0], (0.0, 0.0))
+        }];
+        if faults.is_empty() {
+            let scaled = shared::paper::RELATIVE_SIGNATURES[1..]
+                .iter()
+                .map(|&(r, i)| (r * self.coil_r20_ohm, i * self.i_healthy_a));
+            for (name, sig) in PAPER_CLASS_NAMES[1..].iter().zip(scaled) {
+                if moves(sig) {
+                    entries.push(class(name, sig));
+                }
+            }
+            return Ok(entries);
+        }
+        if faults.len() + 1 > MAX_CLASSES {
+            return Err(format!(
+                "{} [[classifier.fault]] signatures and the healthy class make {} classes, more than the {MAX_CLASSES} a model may have; give at most {}",
+                faults.len(),
+                faults.len() + 1,
+                MAX_CLASSES - 1
+            ));
+        }
+        for f in faults {
+            f.check()?;
+            if !moves(f.departures()) {
+                return Err(format!(
+                    "[[classifier.fault]] \"{}\" moves none of the model's features {:?}, so it cannot be told from fault free; give it a departure on one of them",
+                    f.name,
+                    self.features.iter().map(|f| f.column()).collect::<Vec<_>>()
+                ));
+            }
+            entries.push(class(&f.name, f.departures()));
+        }
+        Ok(entries)
+    }
 }
 
 impl Model {
@@ -223,22 +492,44 @@ impl Model {
     /// [`Model::default_trained`], else a model file ([`Model::load`]). (A
     /// file actually named `paper` is given as `./paper`.)
     pub fn open(source: &str) -> Result<Self, ModelError> {
+        Self::open_with(source, &[])
+    }
+
+    /// As [`Model::open`], a commissioned file's classes made with `faults`
+    /// (see [`Model::from_toml_with`]).
+    pub fn open_with(source: &str, faults: &[FaultSignature]) -> Result<Self, ModelError> {
         match source {
             "paper" => Ok(Self::paper()),
             "default" => Ok(Self::default_trained()),
-            _ => Self::load(Path::new(source)),
+            _ => Self::load_with(Path::new(source), faults),
         }
     }
 
     /// Reads and checks a model file.
     pub fn load(path: &Path) -> Result<Self, ModelError> {
+        Self::load_with(path, &[])
+    }
+
+    /// As [`Model::load`], a commissioned file's classes made with `faults`.
+    pub fn load_with(path: &Path, faults: &[FaultSignature]) -> Result<Self, ModelError> {
         let text = std::fs::read_to_string(path)
             .map_err(|source| ModelError::Read { path: path.to_owned(), source })?;
-        Self::from_toml(&text, &path.display().to_string())
+        Self::from_toml_with(&text, &path.display().to_string(), faults)
     }
 
     /// Parses and checks a model file's text; `name` names it in errors.
     pub fn from_toml(text: &str, name: &str) -> Result<Self, ModelError> {
+        Self::from_toml_with(text, name, &[])
+    }
+
+    /// As [`Model::from_toml`]; a commissioned file (`[healthy]`) gets the
+    /// classes of [`Model::commissioned`] with `faults`, which a file of
+    /// `[[class]]` entries ignores.
+    pub fn from_toml_with(
+        text: &str,
+        name: &str,
+        faults: &[FaultSignature],
+    ) -> Result<Self, ModelError> {
         let invalid = |message: String| ModelError::Invalid { model: name.to_owned(), message };
         let file: ModelFile = toml::from_str(text).map_err(|e: toml::de::Error| {
             invalid(format!(
@@ -246,6 +537,15 @@ impl Model {
                 e.to_string().split_whitespace().collect::<Vec<_>>().join(" ")
             ))
         })?;
+        let first_len = match (&file.healthy, file.classes.first()) {
+            (Some(_), Some(_)) => {
+                return Err(invalid(
+                    "it has both [healthy] and [[class]] entries; a model is either commissioned ([healthy]) or a list of classes".to_owned(),
+                ));
+            }
+            (Some(h), None) => Some(h.mean.len()),
+            (None, c) => c.map(|c| c.mean.len()),
+        };
         let features = match &file.features {
             Some(list) => {
                 let parsed: Option<Vec<Feature>> = list.iter().map(|s| Feature::parse(s)).collect();
@@ -259,16 +559,66 @@ impl Model {
                     }
                 }
             }
-            None => match file.classes.first().map(|c| c.mean.len()) {
-                Some(2) => vec![Feature::R, Feature::Ke],
-                _ => vec![Feature::R],
+            None => match (file.healthy.is_some(), first_len) {
+                (true, Some(1)) => vec![Feature::DeltaR],
+                (true, _) => vec![Feature::DeltaR, Feature::DeltaI],
+                (false, Some(2)) => vec![Feature::R, Feature::Ke],
+                (false, _) => vec![Feature::R],
             },
         };
-        let model = Self::from_entries(name, &features, &file.classes)?;
+        let model = match file.healthy {
+            Some(h) => {
+                let healthy = HealthyModel {
+                    features,
+                    mean: h.mean,
+                    covariance: h.covariance,
+                    samples: h.samples,
+                    coil_r20_ohm: h.coil_r20_ohm,
+                    i_healthy_a: h.i_healthy_a,
+                    rpm_min: h.rpm_min,
+                    rpm_max: h.rpm_max,
+                    description: file.description,
+                };
+                return Self::commissioned_as(name, &healthy, faults);
+            }
+            None => Self::from_entries(name, &features, &file.classes)?,
+        };
         Ok(match file.description {
             Some(d) => model.with_description(&d),
             None => model,
         })
+    }
+
+    /// The model of a commissioned healthy motor: class 0 `fault free`
+    /// (`healthy`'s mean and covariance), then one class per signature of
+    /// `faults` in order, or without any the paper's four scaled to this
+    /// motor (module docs); equal priors. Named `commissioned` in errors.
+    pub fn commissioned(
+        healthy: &HealthyModel,
+        faults: &[FaultSignature],
+    ) -> Result<Self, ModelError> {
+        Self::commissioned_as("commissioned", healthy, faults)
+    }
+
+    fn commissioned_as(
+        name: &str,
+        healthy: &HealthyModel,
+        faults: &[FaultSignature],
+    ) -> Result<Self, ModelError> {
+        let invalid = |message: String| ModelError::Invalid { model: name.to_owned(), message };
+        healthy.check().map_err(invalid)?;
+        if healthy.mean.len() != healthy.features.len() {
+            return Err(invalid(format!(
+                "[healthy] mean has {} values for {} feature(s)",
+                healthy.mean.len(),
+                healthy.features.len()
+            )));
+        }
+        let entries = healthy.entries(faults).map_err(invalid)?;
+        let mut model = Self::from_entries(name, &healthy.features, &entries)?;
+        model.description = healthy.description.clone();
+        model.healthy = Some(healthy.clone());
+        Ok(model)
     }
 
     /// Builds and checks a model from classes; `name` names it in errors.
@@ -350,6 +700,7 @@ impl Model {
                 .map(|i| entries[i].name.clone().unwrap_or_else(|| format!("class {i}")))
                 .collect(),
             samples: entries.iter().map(|c| c.samples).collect(),
+            healthy: None,
             inner,
         })
     }
@@ -367,6 +718,18 @@ impl Model {
     /// The file's `description`, if any.
     pub fn description(&self) -> Option<&str> {
         self.description.as_deref()
+    }
+
+    /// The healthy motor a commissioned model was made from; `None` for a
+    /// model of `[[class]]` entries (`paper`, `default`, a trained file).
+    pub fn healthy(&self) -> Option<&HealthyModel> {
+        self.healthy.as_ref()
+    }
+
+    /// The mean speeds (rpm) at which a class may be named
+    /// ([`HealthyModel::speed_range`]); `None`: any speed.
+    pub fn speed_range(&self) -> Option<(f64, f64)> {
+        self.healthy.as_ref().map(HealthyModel::speed_range)
     }
 
     /// Number of features d (1 or 2).
@@ -469,6 +832,7 @@ impl Model {
             description: self.description.clone(),
             features: Some(self.features.iter().map(|f| f.column().to_owned()).collect()),
             classes,
+            healthy: None,
         };
         let body = toml::to_string(&file).expect("a model serialises");
         format!(
@@ -501,6 +865,178 @@ mod tests {
         assert_eq!(sut.class_name(0), "fault free");
         assert_eq!(sut.class_name(1), "class 1");
         assert_eq!(sut.description(), Some("trained on bench run 7"));
+    }
+
+    fn doc_block(n: usize) -> String {
+        let lines: Vec<&str> = include_str!("model.rs").lines().collect();
+        let start = lines.iter().enumerate().filter(|(_, l)| l.starts_with("//! ```toml")).nth(n);
+        lines[start.unwrap().0 + 1..]
+            .iter()
+            .take_while(|l| !l.starts_with("//! ```"))
+            .map(|l| format!("{}\n", l.trim_start_matches("//!").trim_start()))
+            .collect()
+    }
+
+    fn healthy() -> HealthyModel {
+        HealthyModel {
+            features: vec![Feature::DeltaR, Feature::DeltaI],
+            mean: vec![0.001, -0.002],
+            covariance: vec![vec![4e-5, 1e-6], vec![1e-6, 9e-5]],
+            samples: 60_000,
+            coil_r20_ohm: 1.2,
+            i_healthy_a: 2.0,
+            rpm_min: 900.0,
+            rpm_max: 1500.0,
+            description: Some("commissioned on m1".to_owned()),
+        }
+    }
+
+    fn fault(name: &str, dr: Option<f64>, di: Option<f64>) -> FaultSignature {
+        FaultSignature { name: name.to_owned(), delta_r_ohm: dr, delta_i_a: di }
+    }
+
+    #[test]
+    fn the_documented_commissioned_example_parses() {
+        let sut = Model::from_toml(&doc_block(1), "doc").unwrap();
+        assert_eq!(sut.features(), [Feature::DeltaR, Feature::DeltaI]);
+        assert_eq!(sut.n_classes(), 5);
+        assert_eq!(sut.description(), Some("commissioned on motor0"));
+        let h = sut.healthy().unwrap();
+        assert_eq!((h.samples, h.rpm_min, h.rpm_max), (60_000, 300.0, 420.0));
+    }
+
+    #[test]
+    fn without_a_fault_list_the_classes_are_the_papers_scaled_to_the_motor() {
+        let h = healthy();
+        let sut = Model::commissioned(&h, &[]).unwrap();
+        assert_eq!(sut.n_classes(), 5);
+        let paper = PAPER_CLASS_NAMES.iter().zip(shared::paper::RELATIVE_SIGNATURES);
+        for (i, (name, (r, di))) in paper.enumerate() {
+            assert_eq!(sut.class_name(i), *name);
+            let c = sut.class(i);
+            assert!((c.mean[0] - (0.001 + r * 1.2)).abs() < 1e-12, "class {i}: {:?}", c.mean);
+            assert!((c.mean[1] - (-0.002 + di * 2.0)).abs() < 1e-12, "class {i}: {:?}", c.mean);
+            assert_eq!(c.covariance, [[4e-5, 1e-6], [1e-6, 9e-5]], "the healthy spread");
+            assert!((c.prior - 0.2).abs() < 1e-15);
+        }
+        // +2 Ω on the paper's 2.0793 Ω motor is 0.165 Ω in series: 7.9 % of R₂₀
+        assert!((sut.class(1).mean[0] - 0.001 - 0.165 / 2.0793 * 1.2).abs() < 1e-12);
+        assert_eq!(sut.name(), "commissioned");
+        assert_eq!(sut.description(), Some("commissioned on m1"));
+        // on ΔR alone the load classes move nothing and are left out
+        let r_only = HealthyModel {
+            features: vec![Feature::DeltaR],
+            mean: vec![0.0],
+            covariance: vec![vec![4e-5]],
+            ..healthy()
+        };
+        let sut = Model::commissioned(&r_only, &[]).unwrap();
+        assert_eq!(sut.n_classes(), 3);
+        assert_eq!(sut.class_name(2), "+4 Ω on a phase");
+    }
+
+    #[test]
+    fn a_fault_list_makes_the_classes_in_its_order() {
+        let faults = [
+            fault("jammed bearing", None, Some(0.5)),
+            fault("bad joint", Some(0.3), None),
+            fault("both", Some(0.1), Some(0.2)),
+        ];
+        let sut = Model::commissioned(&healthy(), &faults).unwrap();
+        assert_eq!(sut.n_classes(), 4);
+        let names: Vec<&str> = (0..4).map(|i| sut.class_name(i)).collect();
+        assert_eq!(names, ["fault free", "jammed bearing", "bad joint", "both"]);
+        let means: Vec<[f64; 2]> = (0..4).map(|i| sut.class(i).mean).collect();
+        let want = [[0.001, -0.002], [0.001, 0.498], [0.301, -0.002], [0.101, 0.198]];
+        for (m, w) in means.iter().zip(want) {
+            assert!((m[0] - w[0]).abs() < 1e-12 && (m[1] - w[1]).abs() < 1e-12, "{means:?}");
+        }
+        // a healthy estimate is class 0, one 0.3 Ω up class 2
+        assert_eq!(sut.classify_values(&[0.0, 0.0], &[0.0; 2]).map_class, 0);
+        assert_eq!(sut.classify_values(&[0.3, 0.0], &[0.0; 2]).map_class, 2);
+        // on R̂₂₀ and Ī the same signatures move those features alike
+        let other = HealthyModel {
+            features: vec![Feature::R20Norm, Feature::IMean],
+            mean: vec![1.2, 2.0],
+            ..healthy()
+        };
+        let sut = Model::commissioned(&other, &faults).unwrap();
+        assert_eq!(sut.class(3).mean, [1.3, 2.2]);
+    }
+
+    #[test]
+    fn a_commissioned_file_round_trips_and_takes_the_fault_list() {
+        let h = healthy();
+        let text = h.to_toml();
+        assert!(text.contains("[healthy]") && !text.contains("[[class]]"), "{text}");
+        let sut = Model::from_toml(&text, "m.toml").unwrap();
+        assert_eq!(sut.healthy(), Some(&h));
+        assert_eq!(
+            sut,
+            Model { name: "m.toml".to_owned(), ..Model::commissioned(&h, &[]).unwrap() }
+        );
+        let faults = [fault("bad joint", Some(0.3), None)];
+        let sut = Model::from_toml_with(&text, "m.toml", &faults).unwrap();
+        assert_eq!((sut.n_classes(), sut.class_name(1)), (2, "bad joint"));
+        // margin: 5 % of the 600 rpm span; a single speed still gets 20 rpm
+        assert_eq!(sut.speed_range(), Some((870.0, 1530.0)));
+        let one = HealthyModel { rpm_min: 360.0, rpm_max: 360.0, ..h };
+        assert_eq!(one.speed_range(), (340.0, 380.0));
+        assert_eq!(Model::paper().speed_range(), None);
+    }
+
+    #[test]
+    fn unusable_commissioned_models_are_one_line_naming_the_key() {
+        let err = |h: &HealthyModel, faults: &[FaultSignature]| {
+            Model::commissioned(h, faults).unwrap_err().to_string()
+        };
+        let many: Vec<FaultSignature> = (0..MAX_CLASSES)
+            .map(|i| fault(&format!("f{i}"), Some(0.1 * i as f64 + 0.1), None))
+            .collect();
+        let both = format!(
+            "{}\n[[class]]\nmean = [0.0, 0.0]\ncovariance = [[1.0, 0.0], [0.0, 1.0]]\n",
+            healthy().to_toml()
+        );
+        let cases = [
+            (
+                err(&healthy(), &many),
+                "8 [[classifier.fault]] signatures and the healthy class make 9 classes",
+            ),
+            (
+                err(&healthy(), &[fault("k", Some(0.0), None)]),
+                "\"k\" moves none of the model's features",
+            ),
+            (err(&healthy(), &[fault("x", None, None)]), "fault \"x\": give delta_r_ohm"),
+            (
+                err(&HealthyModel { coil_r20_ohm: 0.0, ..healthy() }, &[]),
+                "[healthy] coil_r20_ohm = 0",
+            ),
+            (err(&HealthyModel { rpm_min: 2000.0, ..healthy() }, &[]), "rpm_min ≤ rpm_max"),
+            (Model::from_toml(&both, "m").unwrap_err().to_string(), "both [healthy] and [[class]]"),
+        ];
+        for (e, want) in cases {
+            assert!(e.contains(want) && !e.contains('\n'), "{e}");
+        }
+    }
+
+    #[test]
+    fn departure_features_read_the_estimates_size() {
+        let e = shared::Estimate {
+            motor: shared::MotorState {
+                delta_r_ohm: 0.61,
+                delta_r_sd: 0.02,
+                delta_i_a: f64::NAN,
+                delta_i_sd: f64::NAN,
+                ..shared::MotorState::default()
+            },
+            ..shared::Estimate::default()
+        };
+        assert_eq!(Feature::DeltaR.of(&e), (0.61, 0.02 * 0.02));
+        assert!(Feature::DeltaI.of(&e).0.is_nan(), "not yet");
+        assert_eq!(Feature::parse("delta_i_a"), Some(Feature::DeltaI));
+        assert_eq!(Feature::parse("dr"), Some(Feature::DeltaR));
+        assert_eq!(Feature::DeltaR.column(), "delta_r_ohm");
+        assert!(Feature::DeltaR.needs_thermal_model() && !Feature::DeltaI.needs_thermal_model());
     }
 
     #[test]

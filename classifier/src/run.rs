@@ -169,6 +169,11 @@ fn run_inner(settings: &Settings, ring: Option<LogRing>) -> Result<RunSummary, R
         settings.config.hold_estimates,
         settings.delivery(),
     );
+    if let Some((lo, hi)) = model.speed_range() {
+        info!(
+            "commissioned model: a class is named only at mean speeds {lo:.0}–{hi:.0} rpm (the range commissioned and its margin); elsewhere unknown"
+        );
+    }
     let outcome = run_loop(&mut process, &mut wait, &inlets, &mut core, more);
     process.stopping();
     if let Some(s) = screen {

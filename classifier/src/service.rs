@@ -303,13 +303,8 @@ impl<O: Outputs> Classifier<O> {
             s.reported_class = d.reported_class;
             s.instant_class = d.instant_class;
             s.state = d.state;
-            s.motor.r_ohm = d.motor.r_ohm;
-            s.motor.ke_v_per_rpm = d.motor.ke_v_per_rpm;
-            s.motor.r20_norm_ohm = d.motor.r20_norm_ohm;
-            s.motor.i_mean_a = d.motor.i_mean_a;
-            s.motor.winding_c = d.motor.winding_c;
-            s.motor.change_level = d.motor.change_level;
-            s.motor.since_change = d.motor.since_change;
+            // the estimate's view of the motor, the departure's size with it
+            s.motor = d.motor;
             s.changes = d.changes;
             s.last_seq = d.seq;
             if self.published > 0 {
@@ -431,12 +426,13 @@ impl<O: Outputs> Classifier<O> {
         }
         if d.reported_class != self.last_reported {
             info!(
-                "reported class now {} (was {}) at estimate {}, R̂ {:.4} Ω, state {}",
+                "reported class now {} (was {}) at estimate {}, R̂ {:.4} Ω, state {}, {}",
                 class_text(&self.class_names, d.reported_class),
                 class_text(&self.class_names, self.last_reported),
                 d.seq,
                 d.motor.r_ohm,
-                state.as_str()
+                state.as_str(),
+                crate::screen::size_text(&d)
             );
             self.last_reported = d.reported_class;
             // The warm state is the last class actually named (stale and

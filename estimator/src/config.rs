@@ -258,6 +258,9 @@ thermal_resistance_k_per_w = 7.0
 thermal_tau_s = 151.0
 ambient_c = 30.0
 ke_nominal_v_per_rpm = 0.03
+healthy_current_a = 0.4
+healthy_current_a_per_krpm = 0.2
+healthy_current_a_s_per_krpm = 1.5
 
 [estimator]
 forgetting_factor = 0.999
@@ -321,6 +324,8 @@ cpu = 1
             (t.coil_r20_ohm, t.resistance_k_per_w, t.tau_s, t.ambient_c),
             (2.5, 7.0, 151.0, 30.0)
         );
+        let h = motor.healthy;
+        assert_eq!((h.i0_a, h.per_krpm, h.s_per_krpm), (0.4, 0.2, 1.5));
         assert_eq!(o.deadline(), Duration::from_millis(25));
         assert_eq!(o.checkpoint.as_deref(), Some(Path::new("/state/pump1/e.ckpt")));
         assert_eq!(o.checkpoint_interval, Duration::from_millis(1000));
@@ -342,7 +347,10 @@ cpu = 1
                 "thermal_resistance_k_per_w",
                 "thermal_tau_s",
                 "ambient_c",
-                "ke_nominal_v_per_rpm"
+                "ke_nominal_v_per_rpm",
+                "healthy_current_a",
+                "healthy_current_a_per_krpm",
+                "healthy_current_a_s_per_krpm"
             ]
         );
         let mut estimator = keys(TableDoc::of::<EstimatorConfig>());
@@ -472,7 +480,7 @@ cpu = 1
         assert_eq!(find("estimator.max_trace").value, None);
         assert_eq!(find("estimator.realtime.cpu").value, Some(1.into()));
         let motor = ConfigFile::empty().effective::<MotorSettings>().unwrap();
-        assert_eq!(motor.len(), 7);
+        assert_eq!(motor.len(), 10);
         assert!(motor.iter().any(|s| s.key == "motor.thermal_tau_s"));
     }
 

@@ -30,6 +30,10 @@
 //!   `runtime::wait::Wait` on the frame event with a deadline per period)
 //!   around a [`Session`], whose steps (frame, deadline, tick, reset,
 //!   shutdown) tests drive in-process; [`main`] is the binary's.
+//! - [`identify`]: a motor's facts ([`Identified`]: R₂₀, K_E, the thermal
+//!   constants, the healthy current, the gate's limits, with their sd, and
+//!   what is [`Missing`]) from the frames of a healthy run, given
+//!   [`Given`] (`fdi commission`).
 //! - [`replay_files`]: the same estimator over a CSV recording
 //!   (`estimator replay`, [`replay_main`]).
 //!
@@ -44,8 +48,10 @@ mod change;
 mod checkpoint;
 mod config;
 mod gate;
+mod identify;
 mod model;
 mod observation;
+mod operating;
 mod replay;
 mod rls;
 mod run;
@@ -59,8 +65,15 @@ pub use checkpoint::{
 };
 pub use config::{CHECKPOINT_FILE, EstimatorConfig, RunOptions, resolve};
 pub use gate::{Gate, GateSettings};
-pub use model::{ModelSettings, MotorEstimator, MotorSettings, Settings, SettingsError};
+pub use identify::{
+    BLOCKS, GAIN_S, GATE_MARGIN, Given, Identified, MAX_ELECTRICAL_REL_SD, MAX_THERMAL_REL_SD, MIN_RISE_K,
+    MIN_RUN_S, Missing, SPEED_SPREAD_REL, STEADY_REL, STEADY_S, Uncertain, WINDOW_S, identify,
+};
+pub use model::{
+    HealthyCurrent, ModelSettings, MotorEstimator, MotorSettings, Settings, SettingsError,
+};
 pub use observation::Observation;
+pub use operating::{ACCEL_FRAMES, OperatingPoint, RunningMean};
 pub use replay::{
     INPUT_HEADER, OUTPUT_HEADER, ReplayError, ReplaySummary, replay, replay_files, replay_main,
 };

@@ -17,7 +17,11 @@
 //!   drive's loop makes the mean current carry the load torque
 //!   (J dω/dt = K_T ī − T_c − B ω − T_L averages to K_T Ī = T_c + B ω + T_L),
 //!   so a load shows in Ī within a mechanical time constant, where it moves
-//!   R̂ only by heating, over minutes.
+//!   R̂ only by heating, over minutes. Beside it, the same RLS of the
+//!   excess current y = ī − ī_healthy(ω, dω/dt) ([`HealthyCurrent`], with
+//!   the speed and acceleration of [`OperatingPoint`]) gives Δī, which a
+//!   change of speed or a ramp does not move: its innovations are the ones
+//!   the load channel's detector tests.
 //!
 //! When a channel's detector fires, that channel's P is reset to P0 and
 //! its estimate re-converges from the frames after the change (in about a
@@ -38,6 +42,7 @@ use crate::change::{ChangeDetector, DetectorSettings, check_threshold};
 use crate::checkpoint::Checkpoint;
 use crate::gate::{Gate, GateSettings, Verdict};
 use crate::observation::Observation;
+use crate::operating::OperatingPoint;
 use crate::rls::{Outcome, Rls, RlsSettings, RlsSettingsError, RlsStateError, UpdateReport};
 use crate::thermal::{ThermalModel, ThermalSettings};
 
@@ -70,6 +75,71 @@ pub struct MotorSettings {
     /// V/rpm, the motor's K_E, which R̂ is normalised to against the
     /// supply's error (R̂ · K_E,nominal / K̂_E).
     pub ke_nominal_v_per_rpm: f64,
+    /// The current the healthy motor draws (`healthy_current_*`), against
+    /// which Δī is measured.
+    #[serde(flatten)]
+    pub healthy: HealthyCurrent,
+}
+
+/// The mean current of the healthy motor at an operating point: keys of
+/// `[motor]` (flattened into [`MotorSettings`]). At a steady speed the
+/// drive's loop makes K_T ī carry friction and acceleration (J dω/dt =
+/// K_T ī − T_c − B ω − T_L), so the healthy motor's mean current is
+/// linear in the speed ω and the acceleration dω/dt:
+///
+/// ```text
+/// ī_healthy(ω, dω/dt) = i₀ + i₁ · ω/1000 + i₂ · (dω/dt)/1000
+///                       (i₀ = T_c/K_T, i₁ = B/K_T, i₂ = J/K_T; ω in rpm)
+/// ```
+///
+/// and a load torque T_L adds T_L/K_T to it at any speed: Δī = Ī − ī_healthy.
+/// `fdi commission` fits i₀, i₁, i₂ over the operating points of a healthy run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
+pub struct HealthyCurrent {
+    /// A, the healthy motor's mean current at standstill with no
+    /// acceleration (Coulomb friction over K_T): i₀.
+    #[serde(rename = "healthy_current_a")]
+    pub i0_a: f64,
+    /// A per 1000 rpm, how the healthy mean current rises with speed
+    /// (viscous friction over K_T): i₁.
+    #[serde(rename = "healthy_current_a_per_krpm")]
+    pub per_krpm: f64,
+    /// A per 1000 rpm/s, the current that accelerating draws (inertia
+    /// over K_T): i₂.
+    #[serde(rename = "healthy_current_a_s_per_krpm")]
+    pub s_per_krpm: f64,
+}
+
+impl Default for HealthyCurrent {
+    fn default() -> Self {
+        // board-sim's paper motor: T_c 0.10 N·m, B 2e-4 N·m·s, J 3.4e-3
+        // kg·m², K_T 0.175 N·m/A (0.619 A at its 360 rpm)
+        Self { i0_a: 0.576, per_krpm: 0.120, s_per_krpm: 2.03 }
+    }
+}
+
+impl HealthyCurrent {
+    /// ī_healthy at `rpm` and `rpm_per_s` (A).
+    pub fn at(&self, rpm: f64, rpm_per_s: f64) -> f64 {
+        self.i0_a + self.per_krpm * rpm / 1000.0 + self.s_per_krpm * rpm_per_s / 1000.0
+    }
+
+    /// Why these cannot make a model, naming the key.
+    pub fn check(&self) -> Result<(), String> {
+        for (key, v) in [
+            ("healthy_current_a", self.i0_a),
+            ("healthy_current_a_per_krpm", self.per_krpm),
+            ("healthy_current_a_s_per_krpm", self.s_per_krpm),
+        ] {
+            if !v.is_finite() {
+                return Err(format!(
+                    "{key} = {v}: give a finite number (fdi commission identifies it)"
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for MotorSettings {
@@ -80,6 +150,7 @@ impl Default for MotorSettings {
             thermal_model: true,
             thermal: ThermalSettings::default(),
             ke_nominal_v_per_rpm: 0.0295,
+            healthy: HealthyCurrent::default(),
         }
     }
 }
@@ -102,7 +173,7 @@ impl MotorSettings {
                 self.ke_nominal_v_per_rpm
             ));
         }
-        Ok(())
+        self.healthy.check()
     }
 }
 
@@ -219,6 +290,9 @@ pub enum SettingsError {
 pub struct MotorEstimator {
     rls: Rls<2>,
     load: Rls<1>,
+    /// Δī: the RLS of ī − ī_healthy(ω, dω/dt), with the load's memory.
+    excess: Rls<1>,
+    operating: OperatingPoint,
     settings: Settings,
     thermal: Option<ThermalModel>,
     thermal_start: ThermalStart,
@@ -245,6 +319,8 @@ impl MotorEstimator {
         Ok(Self {
             rls: Rls::new(settings.rls)?,
             load: Rls::new(load)?,
+            excess: Rls::new(load)?,
+            operating: OperatingPoint::new(model.load_memory_frames, settings.period.as_secs_f64()),
             thermal: motor.thermal_model.then(|| ThermalModel::new(motor.thermal)),
             thermal_start: ThermalStart::Starting { i2_sum: 0.0, n: 0 },
             electrical_change: ChangeDetector::new(model.change),
@@ -408,14 +484,19 @@ impl MotorEstimator {
                 self.counters.changes_detected += 1;
             }
         }
-        let load = self.load.update(&Vector1::new(1.0), ibar);
-        if load.outcome == Outcome::Updated
-            && self.load_change.observe(load.prediction_error, load.information, 1.0).alarm
+        self.load.update(&Vector1::new(1.0), ibar);
+        // the excess over the healthy motor at this speed and acceleration
+        let accel = self.operating.push(obs.seq, obs.rpm);
+        let healthy = self.settings.motor.healthy.at(obs.rpm, accel);
+        let excess = self.excess.update(&Vector1::new(1.0), ibar - healthy);
+        if excess.outcome == Outcome::Updated
+            && self.load_change.observe(excess.prediction_error, excess.information, 1.0).alarm
         {
-            // a new operating point: the electrical estimate starts over
-            // too, so that it does not mix the two (the frames' small
-            // biases differ between them)
+            // a new load: the electrical estimate starts over too, so that
+            // it does not mix the two (the frames' small biases differ
+            // between them)
             self.load.reset_covariance();
+            self.excess.reset_covariance();
             self.rls.reset_covariance();
             self.counters.load_changes_detected += 1;
         }
@@ -458,6 +539,9 @@ impl MotorEstimator {
                 e.motor.r20_norm_ohm = r20 + (e.r_norm_ohm - coil);
                 e.r20_norm_var = e.r_norm_var;
                 e.motor.winding_c = t.winding_c();
+                // against the healthy coil at T̂: what does not heat with it
+                e.motor.delta_r_ohm = e.motor.r20_norm_ohm - r20;
+                e.motor.delta_r_sd = e.r20_norm_var.sqrt();
             }
             _ => {
                 e.r20_ohm = f64::NAN;
@@ -465,15 +549,31 @@ impl MotorEstimator {
                 e.motor.r20_norm_ohm = f64::NAN;
                 e.r20_norm_var = f64::NAN;
                 e.motor.winding_c = f64::NAN;
+                e.motor.delta_r_ohm = f64::NAN;
+                e.motor.delta_r_sd = f64::NAN;
             }
         }
         e.motor.i_mean_a = self.load.theta()[0];
-        e.i_mean_var =
-            known_variance(self.load_change.innovations()) * self.load.covariance()[(0, 0)];
+        let i_noise = known_variance(self.load_change.innovations());
+        e.i_mean_var = i_noise * self.load.covariance()[(0, 0)];
+        e.motor.delta_i_a = self.excess.theta()[0];
+        e.motor.delta_i_sd = (i_noise * self.excess.covariance()[(0, 0)]).sqrt();
+        e.motor.rpm_mean = self.operating.rpm_mean();
         e.noise_sd_v = sigma2.sqrt();
         e.motor.change_level = [self.electrical_change.level(), self.load_change.level()];
         e.motor.since_change =
             self.electrical_change.since_change().min(self.load_change.since_change());
+    }
+
+    /// Starts the winding at `t_c` (°C) instead of the steady state of the
+    /// first frames' current: a run known to start cold, or at a
+    /// temperature measured or identified (`fdi commission` replays a cold
+    /// start). No effect without the thermal model.
+    pub fn start_winding_at(&mut self, t_c: f64) {
+        if let Some(t) = self.thermal.as_mut() {
+            t.set(t_c);
+            self.thermal_start = ThermalStart::Done;
+        }
     }
 
     /// Counts a period whose frame did not arrive by its deadline.
@@ -485,6 +585,7 @@ impl MotorEstimator {
     pub fn reset_covariance(&mut self) {
         self.rls.reset_covariance();
         self.load.reset_covariance();
+        self.excess.reset_covariance();
         self.counters.covariance_resets = self.rls.counters().covariance_resets;
         self.generation += 1;
     }

@@ -25,7 +25,8 @@ pub const INPUT_HEADER: &str = shared::messages::FRAMES_CSV_HEADER;
 /// The header replay writes: θ̂, the diagonal of P, the a-priori prediction
 /// error (V), the excitation measure and whether the row updated θ̂.
 pub const OUTPUT_HEADER: &str = "seq,r_ohm,ke_v_per_rpm,p_rr,p_kk,prediction_error_v,excitation,updated,\
-r20_ohm,r20_norm_ohm,i_mean_a,winding_c,r_var,r20_var,r20_norm_var,ke_var,i_mean_var,since_change,changes,gate";
+r20_ohm,r20_norm_ohm,i_mean_a,winding_c,r_var,r20_var,r20_norm_var,ke_var,i_mean_var,since_change,changes,gate,\
+delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,rpm_mean";
 
 /// A replay that cannot go on; each names the file and, for bad data, the
 /// line (1 = header) and column (1-based).
@@ -283,6 +284,10 @@ impl Numbers {
         let changes = e.counters.changes_detected + e.counters.load_changes_detected;
         row.push_field(self.ints.format(changes).as_bytes());
         row.push_field(self.ints.format(e.gate).as_bytes());
+        let m = &e.motor;
+        for v in [m.delta_r_ohm, m.delta_r_sd, m.delta_i_a, m.delta_i_sd, m.rpm_mean] {
+            row.push_field(self.floats.format(v).as_bytes());
+        }
     }
 }
 
@@ -472,12 +477,13 @@ mod tests {
             "5,1.4973173843383407,0.04112631748982643,88.31103903876058,0.0011750952148295612,19.200000000000003,0.03134570126320302,1,NaN,NaN,0.9955377398845064,NaN,NaN,NaN,NaN,NaN,NaN,,0,0",
         ];
         let (_, out) = run(&input).unwrap();
-        let mut want = format!("{OUTPUT_HEADER}\n");
-        for row in expect {
-            want.push_str(row);
-            want.push('\n');
-        }
-        assert_eq!(out, want);
+        let mut lines = out.lines();
+        assert_eq!(lines.next(), Some(OUTPUT_HEADER));
+        // the columns of then, each as it was; those appended since follow
+        let then: Vec<String> =
+            lines.map(|l| l.split(',').take(20).collect::<Vec<_>>().join(",")).collect();
+        assert_eq!(then, expect);
+        assert!(out.ends_with('\n') && !out.contains('"'));
     }
 
     #[test]
@@ -515,6 +521,7 @@ mod tests {
             format!("{INPUT_HEADER}\n0,0,0,0,0.5,0.5,200\n1,0,0,0,0,0.01,0\n5,0,0,0,0.5,0.5,200\n");
         let (s, out) = run(&input).unwrap();
         assert_eq!((s.counters.skipped_low_pwm, s.counters.lost_frames), (1, 3));
-        assert!(out.lines().nth(2).unwrap().ends_with(",0"));
+        // the gate's column: not gated
+        assert_eq!(out.lines().nth(2).unwrap().split(',').nth(19), Some("0"));
     }
 }

@@ -5,6 +5,12 @@
 //! [`event_json`]).
 //!
 //! A number that is not finite (an unknown R̂) is `null`.
+//!
+//! The state carries the size of the departure from the healthy motor
+//! whatever the class: `delta_r_ohm` (ΔR̂, Ω), `delta_i_a` (Δī, A) and
+//! their standard deviations `delta_r_sd`, `delta_i_sd`; and `why`, the
+//! sentence saying why the instant decision named no class
+//! ([`shared::why::text`]), only when there is one.
 
 use std::time::SystemTime;
 
@@ -89,6 +95,17 @@ pub struct StateRecord {
     pub r_ohm: f64,
     /// K̂_E (V/rpm).
     pub ke_v_per_rpm: f64,
+    /// ΔR̂ (Ω), the resistance beyond the healthy coil's.
+    pub delta_r_ohm: f64,
+    /// Its standard deviation (Ω).
+    pub delta_r_sd: f64,
+    /// Δī (A), the mean current beyond the healthy motor's at this speed.
+    pub delta_i_a: f64,
+    /// Its standard deviation (A).
+    pub delta_i_sd: f64,
+    /// Why the instant decision named no class ([`shared::why::text`]);
+    /// empty when it named one.
+    pub why: &'static str,
     /// The link, if acquisition has reported.
     pub link: Option<LinkView>,
     /// The frame's motor time (s): its sequence number × the frame period;
@@ -161,6 +178,12 @@ struct StateJson<'a> {
     posteriors: Vec<Option<f64>>,
     r_ohm: Option<f64>,
     ke_v_per_rpm: Option<f64>,
+    delta_r_ohm: Option<f64>,
+    delta_r_sd: Option<f64>,
+    delta_i_a: Option<f64>,
+    delta_i_sd: Option<f64>,
+    #[serde(skip_serializing_if = "str::is_empty")]
+    why: &'static str,
     link: Option<LinkView>,
     motor_time_s: Option<f64>,
     time: String,
@@ -175,6 +198,11 @@ pub fn state_json(s: &StateRecord, names: &[String]) -> String {
         posteriors: s.posteriors.iter().copied().map(finite).collect(),
         r_ohm: finite(s.r_ohm),
         ke_v_per_rpm: finite(s.ke_v_per_rpm),
+        delta_r_ohm: finite(s.delta_r_ohm),
+        delta_r_sd: finite(s.delta_r_sd),
+        delta_i_a: finite(s.delta_i_a),
+        delta_i_sd: finite(s.delta_i_sd),
+        why: s.why,
         link: s.link,
         motor_time_s: s.motor_time_s.and_then(finite),
         time: rfc3339(s.time),
@@ -241,6 +269,11 @@ mod tests {
             posteriors: vec![0.01, 0.99],
             r_ohm: 2.33,
             ke_v_per_rpm: f64::NAN,
+            delta_r_ohm: 0.165,
+            delta_r_sd: 0.004,
+            delta_i_a: f64::NAN,
+            delta_i_sd: f64::NAN,
+            why: "",
             link: Some(LinkView::of(
                 &LinkHealth {
                     connected: 1,
@@ -263,6 +296,10 @@ mod tests {
             "posteriors",
             "r_ohm",
             "ke_v_per_rpm",
+            "delta_r_ohm",
+            "delta_r_sd",
+            "delta_i_a",
+            "delta_i_sd",
             "link",
             "motor_time_s",
             "time",
@@ -275,6 +312,8 @@ mod tests {
         assert_eq!(v["state"], "ok");
         assert_eq!(v["posteriors"], serde_json::json!([0.01, 0.99]));
         assert_eq!(v["ke_v_per_rpm"], serde_json::Value::Null);
+        assert_eq!((&v["delta_r_ohm"], &v["delta_r_sd"]), (&0.165.into(), &0.004.into()));
+        assert_eq!(v["delta_i_a"], serde_json::Value::Null);
         assert_eq!(v["time"], "1970-01-01T00:00:00Z");
         assert_eq!(
             keys(&v["link"]),
@@ -310,6 +349,11 @@ mod tests {
             posteriors: vec![],
             r_ohm: 0.0,
             ke_v_per_rpm: 0.0,
+            delta_r_ohm: 0.61,
+            delta_r_sd: 0.02,
+            delta_i_a: 0.0,
+            delta_i_sd: 0.01,
+            why: shared::why::text(shared::why::SETTLING),
             link: None,
             motor_time_s: None,
             time: SystemTime::UNIX_EPOCH,
@@ -325,6 +369,9 @@ mod tests {
             )
         );
         assert_eq!(v["state"], "changing");
+        // the size of the departure, and why no class
+        assert_eq!((&v["delta_r_ohm"], &v["delta_i_sd"]), (&0.61.into(), &0.01.into()));
+        assert_eq!(v["why"], "no class credible while the estimate settles");
     }
 
     #[test]

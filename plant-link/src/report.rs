@@ -160,6 +160,11 @@ impl Reporter {
         self.pending = false;
         self.last_state_ns = Some(now_ns);
         let (r_ohm, ke_v_per_rpm, motor_time_s) = self.values();
+        let m = self.latest.map_or(shared::MotorState::UNKNOWN, |(d, _)| d.motor);
+        let why = match &self.latest {
+            Some((d, _)) if !self.silent => shared::why::text(d.why),
+            _ => "",
+        };
         let posteriors = match &self.latest {
             Some((d, _)) if !self.silent => {
                 let n = (d.n_classes as usize).min(shared::MAX_CLASSES);
@@ -176,6 +181,11 @@ impl Reporter {
             posteriors,
             r_ohm,
             ke_v_per_rpm,
+            delta_r_ohm: m.delta_r_ohm,
+            delta_r_sd: m.delta_r_sd,
+            delta_i_a: m.delta_i_a,
+            delta_i_sd: m.delta_i_sd,
+            why,
             link: self.link.map(|(h, at)| {
                 let d = self.latest.map(|(d, _)| d).unwrap_or_default();
                 LinkView::of(&h, &d, now_ns.saturating_sub(at) < LINK_STALE)
@@ -319,6 +329,27 @@ mod tests {
         assert_eq!(s.link.map(|l| (l.connected, l.frames_good)), Some((true, 5)));
         let s = sut.on_diagnosis(&ok(1, 1), LINK_STALE, WALL).state.unwrap();
         assert_eq!(s.link.map(|l| l.connected), Some(false));
+    }
+
+    #[test]
+    fn the_state_carries_the_size_of_the_departure_and_why() {
+        let mut sut = Reporter::new(100 * MS, 0.02, None);
+        let mut d = diag(0, shared::CLASS_UNKNOWN, DiagnosisState::Unknown);
+        d.why = shared::why::BETWEEN;
+        d.motor.delta_r_ohm = 0.61;
+        d.motor.delta_r_sd = 0.02;
+        d.motor.delta_i_a = 0.003;
+        d.motor.delta_i_sd = 0.01;
+        let s = sut.on_diagnosis(&d, 0, WALL).state.unwrap();
+        assert_eq!(
+            (s.delta_r_ohm, s.delta_r_sd, s.delta_i_a, s.delta_i_sd),
+            (0.61, 0.02, 0.003, 0.01)
+        );
+        assert_eq!(s.why, "between classes");
+        // the plant link's own stale says no why of the classifier's
+        let s = sut.on_tick(SILENCE, WALL).state.unwrap();
+        assert_eq!((s.reported, s.why), (Reported::STALE, ""));
+        assert_eq!(s.delta_r_ohm, 0.61, "the last size known");
     }
 
     #[test]

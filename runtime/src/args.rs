@@ -153,6 +153,10 @@ pub struct BoardSimArgs {
     /// Motor profile: paper or ideal (overrides `[board_sim]` profile).
     #[arg(long)]
     pub profile: Option<String>,
+    /// Motor: a shipped motor file's name or a motor file (overrides
+    /// `[board_sim]` motor; wins over the profile).
+    #[arg(long)]
+    pub motor: Option<String>,
     /// Seed of all randomness, same seed, same bytes (overrides
     /// `[board_sim]` seed).
     #[arg(long)]
@@ -169,6 +173,10 @@ pub struct BoardSimArgs {
     /// Override the scenario's duration (s of motor time).
     #[arg(long)]
     pub duration: Option<f64>,
+    /// A config file on top of the installed ones, the instance's own
+    /// (`[board_sim]`, and `[scaling]`, which the motor's board must match).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 }
 
 impl Default for BoardSimArgs {
@@ -179,6 +187,8 @@ impl Default for BoardSimArgs {
             fast: false,
             scenario: None,
             profile: None,
+            motor: None,
+            config: None,
             seed: None,
             instance: shared::DEFAULT_INSTANCE.into(),
             no_truth: false,
@@ -308,11 +318,13 @@ impl ProcessArgs for BoardSimArgs {
             .flag("fast", self.fast)
             .opt("scenario", self.scenario.clone())
             .opt("profile", self.profile.clone())
+            .opt("motor", self.motor.clone())
             .opt("seed", self.seed.map(|s| s.to_string()))
             .opt("instance", (self.instance != d.instance).then(|| self.instance.clone()))
             .flag("no-truth", self.no_truth)
             .opt("linger", (self.linger != d.linger).then(|| self.linger.to_string()))
-            .opt("duration", self.duration.map(|v| v.to_string()));
+            .opt("duration", self.duration.map(|v| v.to_string()))
+            .opt("config", self.config.clone());
         l.0
     }
 }
@@ -373,10 +385,12 @@ mod tests {
             link: Some("/tmp/tty".into()),
             fast: true,
             scenario: Some("paper-2".into()),
+            motor: Some("fan-12v".into()),
             seed: Some(9),
             instance: "pump-1".into(),
             linger: 30.0,
             duration: Some(12.5),
+            config: Some("/etc/x.toml".into()),
             ..BoardSimArgs::default()
         };
         assert_eq!(parse::<BoardSimArgs>(&b.to_args()), b);

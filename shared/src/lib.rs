@@ -37,9 +37,9 @@ pub mod shutdown;
 pub use clock::{monotonic_ns, sleep_until_ns};
 pub use ipc::{DEFAULT_INSTANCE, Delivery, Inlet, IpcError, Outlet, Topic, service_name, topic};
 pub use messages::{
-    CLASS_NONE, CLASS_UNKNOWN, Diagnosis, DiagnosisState, Estimate, EstimatorCounters, Frame,
-    LatencySummary, LinkHealth, MAX_CLASSES, MotorState, RawCodes, Stamps, Stats, Truth, gate,
-    link_fault,
+    CLASS_NONE, CLASS_UNKNOWN, Departure, Diagnosis, DiagnosisState, Estimate, EstimatorCounters,
+    Frame, LatencySummary, LinkHealth, MAX_CLASSES, MotorState, RawCodes, Stamps, Stats, Truth,
+    gate, link_fault, why,
 };
 pub use protocol::{
     BAUD, COMMAND_LEN, Command, CommandDecodeError, CommandKind, DecodeStats, FRAME_LEN,

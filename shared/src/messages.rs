@@ -141,6 +141,59 @@ impl EstimatorCounters {
     }
 }
 
+/// Why a diagnosis's instant decision named no class ([`Diagnosis::why`]).
+/// Each code has one sentence ([`why::text`]), which the log, the
+/// dashboard and the plant link show alike.
+pub mod why {
+    /// A class was named (or nothing to say).
+    pub const NONE: u8 = 0;
+    /// The estimator has just detected a change; the estimate starts over.
+    pub const CHANGE: u8 = 1;
+    /// A feature or its variance is not known yet (converging, or not produced).
+    pub const NOT_YET: u8 = 2;
+    /// No class credible yet while the estimate is young.
+    pub const SETTLING: u8 = 3;
+    /// Farther from every class than the χ² bound: a fault the model does not know.
+    pub const FAR: u8 = 4;
+    /// Settled, and still no class credible: between classes.
+    pub const BETWEEN: u8 = 5;
+    /// The motor runs at a speed it never ran at while commissioned.
+    pub const SPEED: u8 = 6;
+
+    /// The sentence for `code` (empty for [`NONE`] and unknown codes).
+    pub const fn text(code: u8) -> &'static str {
+        match code {
+            CHANGE => "a change was just detected",
+            NOT_YET => "the features are not known yet",
+            SETTLING => "no class credible while the estimate settles",
+            FAR => "far from every class",
+            BETWEEN => "between classes",
+            SPEED => "speed outside the commissioned range",
+            _ => "",
+        }
+    }
+}
+
+/// The size of a departure from the healthy motor, as every view writes
+/// it: `ΔR +0.61 Ω ± 0.02, Δī +0.00 A ± 0.01` (a NaN part is left out).
+#[derive(Debug, Clone, Copy)]
+pub struct Departure<'a>(pub &'a MotorState);
+
+impl std::fmt::Display for Departure<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let m = self.0;
+        let mut sep = "";
+        if m.delta_r_ohm.is_finite() {
+            write!(f, "ΔR {:+.3} Ω ± {:.3}", m.delta_r_ohm, m.delta_r_sd)?;
+            sep = ", ";
+        }
+        if m.delta_i_a.is_finite() {
+            write!(f, "{sep}Δī {:+.3} A ± {:.3}", m.delta_i_a, m.delta_i_sd)?;
+        }
+        Ok(())
+    }
+}
+
 /// Why the estimator held a frame out of the estimate ([`Estimate::gate`]):
 /// a frame that passed the protocol's checks but not the gate (most
 /// likely a corruption the checksum cannot see).
@@ -160,7 +213,7 @@ pub mod gate {
 /// alike, as one struct so each is declared once.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v1::MotorState")]
+#[type_name("fdi::v2::MotorState")]
 pub struct MotorState {
     /// R̂ (Ω) at the winding's present temperature (θ₁ · (1 + α(T̂ − 20 °C)),
     /// paper eq. 2's R).
@@ -181,6 +234,21 @@ pub struct MotorState {
     /// Frames since the last detected change on either channel
     /// (`u64::MAX` before the first): 0 on the frame that detected it.
     pub since_change: u64,
+    /// ΔR̂ (Ω): the resistance beyond the healthy coil's at the present
+    /// winding temperature, the supply's error taken out
+    /// (`r20_norm_ohm − [motor] coil_r20_ohm`): a resistance in series, a
+    /// bad joint; NaN without the thermal model.
+    pub delta_r_ohm: f64,
+    /// The estimate's own standard deviation of `delta_r_ohm` (Ω).
+    pub delta_r_sd: f64,
+    /// Δī (A): the mean motor current beyond what the healthy motor draws
+    /// at this speed and acceleration (`[motor] healthy_current_*`): a load
+    /// torque ΔT shows as ΔT / K_T.
+    pub delta_i_a: f64,
+    /// The estimate's own standard deviation of `delta_i_a` (A).
+    pub delta_i_sd: f64,
+    /// Mean speed over the load channel's memory (rpm): the operating point.
+    pub rpm_mean: f64,
 }
 
 impl MotorState {
@@ -193,6 +261,11 @@ impl MotorState {
         winding_c: f64::NAN,
         change_level: [f64::NAN; 2],
         since_change: u64::MAX,
+        delta_r_ohm: f64::NAN,
+        delta_r_sd: f64::NAN,
+        delta_i_a: f64::NAN,
+        delta_i_sd: f64::NAN,
+        rpm_mean: f64::NAN,
     };
 }
 
@@ -204,7 +277,7 @@ impl MotorState {
 /// after a change names no class until it has settled.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v4::Estimate")]
+#[type_name("fdi::v5::Estimate")]
 pub struct Estimate {
     /// The frame's sequence number.
     pub seq: u64,
@@ -251,7 +324,7 @@ pub struct Estimate {
 /// One diagnosis per estimate: `fdi/<instance>/diagnosis`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v5::Diagnosis")]
+#[type_name("fdi::v6::Diagnosis")]
 pub struct Diagnosis {
     /// The frame's sequence number.
     pub seq: u64,
@@ -268,8 +341,10 @@ pub struct Diagnosis {
     pub instant_class: i32,
     /// The [`DiagnosisState`] as its `u8` (see [`Diagnosis::state`]).
     pub state: u8,
+    /// Why the instant decision named no class ([`why`]; 0 when it named one).
+    pub why: u8,
     /// Padding, always 0.
-    pub _pad: [u8; 3],
+    pub _pad: [u8; 2],
     /// Posterior P(ωᵢ | x), paper eq. 20.
     pub posteriors: [f64; MAX_CLASSES],
     /// Squared Mahalanobis distance r² to each class mean (under Σᵢ + P̂).
@@ -466,7 +541,7 @@ pub struct LatencySummary {
 /// launcher's end-of-run report read this instead of every frame.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("fdi::v2::Stats")]
+#[type_name("fdi::v3::Stats")]
 pub struct Stats {
     /// Report number, from 0 at the classifier's start.
     pub seq: u64,

@@ -22,3 +22,21 @@ pub const CLASS_NAMES: [&str; N_CLASSES] =
 /// winding's R rises by this per kelvin (board-sim's motor, the estimator's
 /// thermal model).
 pub const COPPER_ALPHA_PER_K: f64 = 0.0039;
+
+/// The paper's fault classes 1–4 as departures from the healthy motor,
+/// relative to it, so that they scale to any motor (`fdi commission` without
+/// a fault list, and board-sim's motor files without their own fault
+/// effects): per class, (ΔR / R₂₀, Δī / ī_healthy).
+///
+/// On board-sim's paper motor (R₂₀ 2.0793 Ω) the paper's +2 Ω and +4 Ω on a
+/// phase are 0.165 Ω and 0.316 Ω in series with the equivalent winding
+/// (`acquisition`'s `Profile::paper`, calibrated to Table 4); its +1 kg
+/// and +2 kg loads raise the mean current from 0.619 A to 1.939 A and
+/// 2.561 A (the trained `default` model's class means).
+pub const RELATIVE_SIGNATURES: [(f64, f64); N_CLASSES] = [
+    (0.0, 0.0),
+    (0.165 / 2.0793, 0.0),
+    (0.316 / 2.0793, 0.0),
+    (0.0, (1.9394 - 0.6192) / 0.6192),
+    (0.0, (2.5607 - 0.6192) / 0.6192),
+];

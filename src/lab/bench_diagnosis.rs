@@ -25,7 +25,7 @@ use runtime::args::Screen;
 
 use super::demo::{Demo, DemoOptions, demo};
 use super::timeline::Segment;
-use crate::orchestra::run::{RunOptions, Source};
+use crate::orchestra::run::{RunOptions, SimBoard, Source};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -153,12 +153,12 @@ fn one_run(
     let scenario = dir.join("scenario.toml");
     std::fs::write(&scenario, scenario_text)?;
     let opts = RunOptions {
-        source: Source::Sim {
+        source: Source::Sim(SimBoard {
             scenario: Some(scenario.display().to_string()),
             seed: Some(seed),
-            profile: None,
             fast: true,
-        },
+            ..SimBoard::default()
+        }),
         instance: instance.to_owned(),
         state_dir: std::path::absolute(dir)?,
         config: Some(config.to_owned()),
@@ -169,6 +169,7 @@ fn one_run(
         period_ms: shared::protocol::DEFAULT_PERIOD_MS,
         lossless: true,
         supervise: false,
+        diagnose: true,
     };
     demo(&DemoOptions { run: opts, plots: false, files: false })
 }

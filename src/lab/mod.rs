@@ -6,6 +6,8 @@
 //!   and the plot data ([`stream`]) in bounded memory.
 //! - [`plots`]: the PNG plots (the paper's Fig. 8 and 9, and the latency).
 //! - [`bench_diagnosis`]: isolation delays and false alarms, per model.
+//! - [`bench_motors`]: the same across motors, each commissioned first,
+//!   under a duty with set-point changes.
 //! - [`bench_latency`]: what the pipeline costs per frame, one motor or N,
 //!   beside the machine's own floor ([`floor`]).
 //!
@@ -13,6 +15,7 @@
 //! plan as a real motor plus its board-sim.
 
 pub mod bench_diagnosis;
+pub mod bench_motors;
 pub mod bench_latency;
 pub mod demo;
 pub mod floor;

@@ -1,6 +1,8 @@
 //! Operations: the tools an installer and an operator use beside the
 //! running instances.
 //!
+//! - [`commission`]: learn the motor from a healthy run and write its
+//!   profile (`fdi commission`).
 //! - [`check`]: everything an instance needs before it runs, one line each,
 //!   for every member of its plan (`fdi check`).
 //! - [`config`]: the effective configuration of an instance, each key with
@@ -10,6 +12,7 @@
 //! - [`units`]: the systemd targets of a plant file (`fdi units`).
 
 pub mod check;
+pub mod commission;
 pub mod config;
 pub mod top;
 pub mod units;

@@ -72,12 +72,17 @@ fn class_text(s: &Stats) -> String {
 
 /// The table's header.
 pub const HEADER: [&str; COLUMNS] = [
-    "instance", "class", "state", "post", "R [Ω]", "change", "link", "bad", "gated", "BER",
-    "e2e p99", "age",
+    "instance", "class", "state", "post", "R [Ω]", "ΔR [Ω]", "Δī [A]", "change", "link", "bad",
+    "gated", "BER", "e2e p99", "age",
 ];
 
 /// Columns of the table.
-pub const COLUMNS: usize = 12;
+pub const COLUMNS: usize = 14;
+
+/// A departure and its sd, `+0.165±0.004`; `-` while unknown.
+fn size(v: f64, sd: f64) -> String {
+    if v.is_finite() { format!("{v:+.3}±{sd:.3}") } else { "-".into() }
+}
 
 /// One row's cells.
 fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; COLUMNS] {
@@ -113,6 +118,8 @@ fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; COLUMNS] {
         state,
         format!("{:.3}", s.posterior),
         format!("{:.3}", s.motor.r_ohm),
+        size(s.motor.delta_r_ohm, s.motor.delta_r_sd),
+        size(s.motor.delta_i_a, s.motor.delta_i_sd),
         change,
         link,
         format!("{bad}/{}", l.deadline_misses),
@@ -127,7 +134,7 @@ fn cells(name: &str, s: Option<&Stats>, now_ns: u64) -> [String; COLUMNS] {
     ]
 }
 
-const WIDTHS: [usize; COLUMNS] = [20, 16, 9, 6, 7, 14, 12, 9, 6, 6, 10, 5];
+const WIDTHS: [usize; COLUMNS] = [20, 16, 9, 6, 7, 13, 13, 14, 12, 9, 6, 6, 10, 5];
 
 /// The table as text (`--plain`).
 fn plain_table(f: &Fleet, now_ns: u64) -> String {
@@ -334,6 +341,9 @@ mod tests {
             motor: shared::MotorState {
                 r_ohm: 4.321,
                 since_change: u64::MAX,
+                delta_r_ohm: 0.6104,
+                delta_r_sd: 0.0201,
+                delta_i_a: f64::NAN,
                 ..Default::default()
             },
             e2e_last: shared::LatencySummary { count: 50, p99_ns: 6_500_000, ..Default::default() },
@@ -356,9 +366,10 @@ mod tests {
         assert!(c[1].starts_with("1 "), "{}", c[1]);
         assert_eq!(c[2], "ok");
         assert_eq!(c[4], "4.321");
-        assert_eq!(c[6], "up 77");
-        assert_eq!((c[8].as_str(), c[9].as_str()), ("5", "1e-3"), "gated, BER");
-        assert_eq!(c[10], "6.50 ms");
+        assert_eq!((c[5].as_str(), c[6].as_str()), ("+0.610±0.020", "-"), "ΔR, Δī");
+        assert_eq!(c[8], "up 77");
+        assert_eq!((c[10].as_str(), c[11].as_str()), ("5", "1e-3"), "gated, BER");
+        assert_eq!(c[12], "6.50 ms");
         // A classifier that stopped reporting is gone, whatever it said last.
         assert_eq!(cells("pump1", Some(&s), 20_000_000_000)[2], "gone");
     }

@@ -112,6 +112,10 @@ pub struct Spec {
     pub launcher_reads_frames: bool,
     /// What an FDI process's exit means. By default, [`OnExit::Restart`].
     pub on_exit: OnExit,
+    /// The classifier runs (and plant-link when configured); false: only
+    /// acquisition and the estimator, as `fdi commission` runs them. By
+    /// default, true.
+    pub diagnose: bool,
 }
 
 impl Spec {
@@ -130,6 +134,7 @@ impl Spec {
             record_frames: false,
             launcher_reads_frames: false,
             on_exit: OnExit::Restart,
+            diagnose: true,
         }
     }
 }
@@ -229,10 +234,12 @@ impl Plan {
             log: spec.log.clone(),
             ..ClassifierArgs::default()
         };
-        members.push(Planned {
-            stdout: if spec.screen == Screen::Off { Stdout::Null } else { Stdout::Inherit },
-            ..Planned::new(Args::Classifier(classifier), spec.on_exit)
-        });
+        if spec.diagnose {
+            members.push(Planned {
+                stdout: if spec.screen == Screen::Off { Stdout::Null } else { Stdout::Inherit },
+                ..Planned::new(Args::Classifier(classifier), spec.on_exit)
+            });
+        }
         let estimator = EstimatorArgs { common: common.clone(), ..EstimatorArgs::default() };
         members.push(Planned::new(Args::Estimator(estimator), spec.on_exit));
         let acquisition = AcquisitionArgs {
@@ -251,7 +258,7 @@ impl Plan {
             needs: Some(PathBuf::from(&spec.port)),
             ..Planned::new(Args::Acquisition(acquisition), spec.on_exit)
         });
-        if plant_link_configured(file) {
+        if spec.diagnose && plant_link_configured(file) {
             members.push(Planned::new(Args::PlantLink(PlantLinkArgs { common }), spec.on_exit));
         }
         Self {
@@ -267,12 +274,13 @@ impl Plan {
     /// the planned flags on top), so a configuration a member would refuse
     /// stops the launcher before any process starts: one line, the member
     /// and its resolver's error (which names the file, the table and the
-    /// key). board-sim reads only the installed files of its instance.
+    /// key). board-sim reads the same layers (the installed files and its
+    /// `--config`).
     pub fn check(&self, file: &ConfigFile) -> anyhow::Result<()> {
         let dir = &self.state_dir;
         for m in &self.members {
             let r: anyhow::Result<()> = match &m.args {
-                Args::BoardSim(a) => runtime::config::load_for(&a.instance, None)
+                Args::BoardSim(a) => runtime::config::load_for(&a.instance, a.config.as_deref())
                     .map_err(anyhow::Error::from)
                     .and_then(|f| acquisition::sim::resolve(&f, a).map(drop).map_err(Into::into)),
                 Args::Classifier(a) => {

@@ -35,18 +35,27 @@ pub type Node = iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>;
 #[derive(Debug, Clone, PartialEq)]
 pub enum Source {
     /// board-sim on a pseudo-terminal.
-    Sim {
-        /// Scenario name or file; by default board-sim's (`[board_sim]`).
-        scenario: Option<String>,
-        /// Seed; by default board-sim's.
-        seed: Option<u64>,
-        /// Motor profile; by default board-sim's.
-        profile: Option<String>,
-        /// As fast as the pipeline takes frames (lossless).
-        fast: bool,
-    },
+    Sim(SimBoard),
     /// A real board (or anything speaking SPEC §2) on this device.
     Port(String),
+}
+
+/// board-sim's settings for a run; each `None` is board-sim's own
+/// (`[board_sim]`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SimBoard {
+    /// Scenario name or file.
+    pub scenario: Option<String>,
+    /// Seed.
+    pub seed: Option<u64>,
+    /// Motor profile (paper, ideal).
+    pub profile: Option<String>,
+    /// Motor file or shipped motor's name (wins over the profile).
+    pub motor: Option<String>,
+    /// The scenario's duration instead of its own (s of motor time).
+    pub duration_s: Option<f64>,
+    /// As fast as the pipeline takes frames (lossless).
+    pub fast: bool,
 }
 
 /// One run of the system.
@@ -76,6 +85,10 @@ pub struct RunOptions {
     pub lossless: bool,
     /// Restart a process that exits (`fdi run`); otherwise stop everything.
     pub supervise: bool,
+    /// Run the classifier (and plant-link when configured); false: only
+    /// acquisition and the estimator (`fdi commission`), whose frames the
+    /// launcher reads.
+    pub diagnose: bool,
 }
 
 impl RunOptions {
@@ -123,17 +136,18 @@ impl RunOptions {
             period_ms,
             lossless: false,
             supervise: false,
+            diagnose: true,
         })
     }
 
     /// Whether the run is simulated (board-sim is its board).
     pub fn simulated(&self) -> bool {
-        matches!(self.source, Source::Sim { .. })
+        matches!(self.source, Source::Sim(_))
     }
 
     /// Whether the pipeline applies back-pressure (asked for, or a fast simulation).
     pub fn lossless(&self) -> bool {
-        self.lossless || matches!(self.source, Source::Sim { fast: true, .. })
+        self.lossless || matches!(&self.source, Source::Sim(s) if s.fast)
     }
 
     /// The frame period as the latency budget (ns).
@@ -145,14 +159,17 @@ impl RunOptions {
     fn spec(&self) -> Spec {
         let dir = &self.state_dir;
         let (port, board) = match &self.source {
-            Source::Sim { scenario, seed, profile, fast } => {
+            Source::Sim(sim) => {
                 let link = dir.join("tty");
                 let args = BoardSimArgs {
                     link: Some(link.clone()),
-                    fast: *fast,
-                    scenario: scenario.clone(),
-                    seed: *seed,
-                    profile: profile.clone(),
+                    fast: sim.fast,
+                    scenario: sim.scenario.clone(),
+                    seed: sim.seed,
+                    profile: sim.profile.clone(),
+                    duration: sim.duration_s,
+                    motor: sim.motor.clone(),
+                    config: self.config.clone(),
                     instance: self.instance.clone(),
                     linger: 30.0,
                     ..BoardSimArgs::default()
@@ -170,8 +187,10 @@ impl RunOptions {
             screen: self.screen,
             log: self.log.clone(),
             record_frames: true,
-            // In simulation the launcher joins every frame with its truth.
-            launcher_reads_frames: self.simulated(),
+            // In simulation the launcher joins every frame with its truth;
+            // a commissioning run identifies the motor from them.
+            launcher_reads_frames: self.simulated() || !self.diagnose,
+            diagnose: self.diagnose,
             on_exit: if self.supervise { OnExit::Restart } else { OnExit::Fail },
             ..Spec::new(&self.instance, dir, &port)
         }
@@ -565,12 +584,12 @@ mod tests {
     fn a_demo_plans_its_board_and_fresh_processes_that_are_not_restarted() {
         let dir = Path::new("/tmp/run-demo");
         let opts = RunOptions {
-            source: Source::Sim {
+            source: Source::Sim(SimBoard {
                 scenario: Some("paper-1".into()),
                 seed: Some(7),
-                profile: None,
                 fast: true,
-            },
+                ..SimBoard::default()
+            }),
             instance: "demo-1".into(),
             state_dir: dir.to_owned(),
             config: None,
@@ -581,6 +600,7 @@ mod tests {
             period_ms: 20,
             lossless: false,
             supervise: false,
+            diagnose: true,
         };
         let spec = opts.spec();
         assert!(spec.lossless, "a fast simulation is lossless");

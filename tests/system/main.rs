@@ -4,6 +4,7 @@
 
 mod acquisition;
 mod board_sim;
+mod commission;
 mod config;
 mod diagnosis;
 mod install;

@@ -175,6 +175,7 @@ pub fn run_class(
     let mut board = Board::new(profile.clone(), Scenario::constant(class, seconds), seed, 20);
     let steady_from = (steady_from_s / board.period_s()) as u64;
     let mut ss = SteadyState::new(0.9999, profile.supply_v, steady_from);
+    ss.scaling = profile.scaling;
     let mut dec = FrameDecoder::new();
     while let Some(f) = board.next_frame() {
         dec.feed(&f.bytes, |_, raw| ss.add(&raw));

@@ -9,20 +9,28 @@ use runtime::args::BoardSimArgs;
 use runtime::config::Table;
 use runtime::{ConfigError, ConfigFile};
 use serde::{Deserialize, Serialize};
+use shared::Scaling;
 
+use super::motor_file::MotorFileError;
 use super::profile::Profile;
 use super::scenario::{Scenario, ScenarioError};
 
 /// The simulated motor and what happens to it. Read by board-sim only,
 /// never on a real board, from the instance's files (/etc/fdi/fdi.toml,
-/// /etc/fdi/INSTANCE.toml); its flags --profile, --scenario and --seed win
-/// over it.
+/// /etc/fdi/INSTANCE.toml, --config); its flags --profile, --motor,
+/// --scenario and --seed win over it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct BoardSimConfig {
     /// motor profile: paper or ideal.
     pub profile: String,
-    /// paper-1, paper-2, paper-3 or a scenario TOML file.
+    /// motor file: a shipped motor (paper, fan-12v, pump-48v,
+    /// conveyor-24v) or a motor file's path; wins over profile (not set:
+    /// the profile). Its board's `[scaling]` must be the instance's.
+    #[schemars(example = "fan-12v")]
+    pub motor: Option<String>,
+    /// paper-1, paper-2, paper-3, a shipped duty (steps-5min,
+    /// commission-20min, open-loop-step) or a scenario TOML file.
     pub scenario: String,
     /// seed of all randomness (same seed, same bytes).
     pub seed: u64,
@@ -30,7 +38,7 @@ pub struct BoardSimConfig {
 
 impl Default for BoardSimConfig {
     fn default() -> Self {
-        Self { profile: "paper".into(), scenario: "paper-1".into(), seed: 1 }
+        Self { profile: "paper".into(), motor: None, scenario: "paper-1".into(), seed: 1 }
     }
 }
 
@@ -38,9 +46,22 @@ impl Table for BoardSimConfig {
     const NAME: &'static str = "board_sim";
 
     fn validate(&self) -> Result<(), String> {
-        match Profile::by_name(&self.profile) {
-            Some(_) => Ok(()),
-            None => Err(format!("profile {:?} is neither paper nor ideal", self.profile)),
+        if Profile::by_name(&self.profile).is_none() {
+            return Err(format!("profile {:?} is neither paper nor ideal", self.profile));
+        }
+        match &self.motor {
+            Some(m) => Profile::load(m).map(drop).map_err(|e| format!("motor = {m:?}: {e}")),
+            None => Ok(()),
+        }
+    }
+}
+
+impl BoardSimConfig {
+    /// The motor it names: `motor` when set, else `profile`.
+    pub fn motor_profile(&self) -> Result<Profile, MotorFileError> {
+        match &self.motor {
+            Some(m) => Profile::load(m),
+            None => Profile::load(&self.profile),
         }
     }
 }
@@ -81,9 +102,16 @@ pub enum ResolveError {
     /// `[board_sim]`, or a flag that maps to one of its keys.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// The scenario cannot be loaded.
+    /// The scenario cannot be loaded, or asks what the motor cannot do.
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
+    /// The motor file cannot be loaded.
+    #[error(transparent)]
+    Motor(#[from] MotorFileError),
+    /// The motor's board scales its frames otherwise than the instance's
+    /// `[scaling]` says: acquisition would mis-read every frame.
+    #[error("{0}")]
+    Scaling(String),
     /// A flag of its own that cannot work.
     #[error("{0}")]
     Flag(String),
@@ -96,6 +124,9 @@ fn with_flags(file: &ConfigFile, args: &BoardSimArgs) -> ConfigFile {
     if let Some(p) = &args.profile {
         file.set_flag("board_sim", "profile", p.as_str(), "--profile");
     }
+    if let Some(m) = &args.motor {
+        file.set_flag("board_sim", "motor", m.as_str(), "--motor");
+    }
     if let Some(s) = &args.scenario {
         file.set_flag("board_sim", "scenario", s.as_str(), "--scenario");
     }
@@ -106,16 +137,39 @@ fn with_flags(file: &ConfigFile, args: &BoardSimArgs) -> ConfigFile {
     file
 }
 
+/// Refuses a motor whose board scales its frames otherwise than the
+/// instance's `[scaling]`, naming the first factor that differs.
+fn same_scaling(profile: &Profile, instance: &Scaling) -> Result<(), ResolveError> {
+    let (m, i) = (profile.scaling, instance);
+    let factors = [
+        ("phase_zero_code", m.phase_zero_code, i.phase_zero_code),
+        ("phase_amps_per_code", m.phase_amps_per_code, i.phase_amps_per_code),
+        ("bridge_amps_per_code", m.bridge_amps_per_code, i.bridge_amps_per_code),
+        ("pwm_full_scale", m.pwm_full_scale, i.pwm_full_scale),
+        ("rpm_per_count", m.rpm_per_count, i.rpm_per_count),
+    ];
+    match factors.iter().find(|(_, a, b)| a != b) {
+        None => Ok(()),
+        Some((key, a, b)) => Err(ResolveError::Scaling(format!(
+            "motor {}'s board scales [scaling] {key} = {a}, the instance's [scaling] says {b}: \
+             put the motor's [scaling] in the instance's configuration",
+            profile.name
+        ))),
+    }
+}
+
 /// board-sim's settings: `[board_sim]` of `file` with the flags over it,
-/// the scenario loaded, and the rest of `args`, each checked.
+/// the motor and the scenario loaded and checked against each other and
+/// the instance's `[scaling]`, and the rest of `args`, each checked.
 pub fn resolve(file: &ConfigFile, args: &BoardSimArgs) -> Result<SimConfig, ResolveError> {
     let mut t: BoardSimConfig = with_flags(file, args).get()?;
     if let Some(seed) = args.seed.filter(|s| i64::try_from(*s).is_err()) {
         t.seed = seed;
     }
-    let profile = Profile::by_name(&t.profile)
-        .ok_or_else(|| ResolveError::Flag(format!("profile {:?} is unknown", t.profile)))?;
+    let profile = t.motor_profile()?;
+    same_scaling(&profile, &file.get::<Scaling>()?)?;
     let mut scenario = Scenario::load(&t.scenario)?;
+    scenario.check_motor(&profile)?;
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
             return Err(ResolveError::Flag(format!(
@@ -170,12 +224,21 @@ mod tests {
     fn the_file_sets_what_no_flag_changes_and_a_flag_wins() {
         let text = "[board_sim]\nprofile = \"ideal\"\nscenario = \"paper-2\"\nseed = 7\n";
         let c = sut(text, &args()).unwrap();
-        assert_eq!((c.profile.name, c.scenario.name.as_str(), c.seed), ("ideal", "paper-2", 7));
+        assert_eq!(
+            (c.profile.name.as_str(), c.scenario.name.as_str(), c.seed),
+            ("ideal", "paper-2", 7)
+        );
         let a = BoardSimArgs { scenario: Some("paper-3".into()), seed: Some(9), ..args() };
         let c = sut(text, &a).unwrap();
-        assert_eq!((c.profile.name, c.scenario.name.as_str(), c.seed), ("ideal", "paper-3", 9));
+        assert_eq!(
+            (c.profile.name.as_str(), c.scenario.name.as_str(), c.seed),
+            ("ideal", "paper-3", 9)
+        );
         let c = sut("", &args()).unwrap();
-        assert_eq!((c.profile.name, c.scenario.name.as_str(), c.seed), ("paper", "paper-1", 1));
+        assert_eq!(
+            (c.profile.name.as_str(), c.scenario.name.as_str(), c.seed),
+            ("paper", "paper-1", 1)
+        );
         let c = sut(text, &BoardSimArgs { seed: Some(u64::MAX), ..args() }).unwrap();
         assert_eq!(c.seed, u64::MAX);
         assert_eq!(c.line, Line::Pty("/tmp/tty".into()));
@@ -204,7 +267,51 @@ mod tests {
         let doc = runtime::config::schema::TableDoc::of::<BoardSimConfig>();
         assert!(!doc.doc.is_empty());
         for k in &doc.keys {
-            assert!(!k.doc.is_empty() && k.default.is_some(), "[board_sim] {}", k.name);
+            let shown = k.default.is_some() || k.example.is_some();
+            assert!(!k.doc.is_empty() && shown, "[board_sim] {}", k.name);
         }
+    }
+
+    #[test]
+    fn a_motor_wins_over_the_profile_and_the_flag_over_the_file() {
+        let c = sut("[board_sim]\nprofile = \"ideal\"\nmotor = \"pump-48v\"\n", &args()).unwrap();
+        assert_eq!(c.profile, Profile::load("pump-48v").unwrap());
+        let a = BoardSimArgs { motor: Some("conveyor-24v".into()), ..args() };
+        let c = sut("[board_sim]\nmotor = \"pump-48v\"\n", &a).unwrap();
+        assert_eq!(c.profile.name, "conveyor-24v");
+        let c = sut("[board_sim]\nmotor = \"paper\"\n", &args()).unwrap();
+        assert_eq!(c.profile, Profile::paper());
+    }
+
+    #[test]
+    fn a_motor_whose_board_scales_otherwise_than_the_instance_is_refused() {
+        let e = sut("[board_sim]\nmotor = \"fan-12v\"\n", &args()).unwrap_err();
+        assert_eq!(
+            e,
+            "motor fan-12v's board scales [scaling] phase_amps_per_code = 0.004, the instance's \
+             [scaling] says 0.02: put the motor's [scaling] in the instance's configuration"
+        );
+        let e = sut("[scaling]\nrpm_per_count = 8\n", &args()).unwrap_err();
+        assert!(e.starts_with("motor paper's board scales [scaling] rpm_per_count = 4"), "{e}");
+        let fan = "[board_sim]\nmotor = \"fan-12v\"\n[scaling]\nphase_amps_per_code = 0.004\n\
+                   bridge_amps_per_code = 0.002\nrpm_per_count = 10\n";
+        let c = sut(fan, &args()).unwrap();
+        assert_eq!(c.profile.scaling.rpm_per_count, 10.0);
+    }
+
+    #[test]
+    fn a_motor_that_cannot_load_or_a_duty_it_cannot_run_is_one_line() {
+        let e = sut("[board_sim]\nmotor = \"/no/such/motor.toml\"\n", &args()).unwrap_err();
+        assert!(e.contains("m1.toml") && e.contains("motor = \"/no/such/motor.toml\""), "{e}");
+        let e = sut("", &BoardSimArgs { motor: Some("nope".into()), ..args() }).unwrap_err();
+        assert!(e.starts_with("flag --motor:") && e.contains("nope"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let duty = dir.path().join("fast.toml");
+        std::fs::write(&duty, "duration_s = 60\n[[setpoint]]\nat_s = 0\nrpm = 1500\n").unwrap();
+        let a = BoardSimArgs { scenario: Some(duty.display().to_string()), ..args() };
+        let e = sut("", &a).unwrap_err();
+        assert!(e.contains("[[setpoint]] #1: 1500.0 rpm is outside what motor paper's"), "{e}");
+        let e = sut("[board_sim]\nmotor = \"pump-48v\"\n", &a);
+        assert!(e.is_err(), "1500 rpm is beyond the pump's 1020 rpm too");
     }
 }

@@ -1,7 +1,8 @@
 //! board-sim: the simulated smart network board and its motor (SPEC §5).
 //!
 //! - [`Board`] builds frame after frame from the [`Motor`] model under a
-//!   [`Profile`] and a [`Scenario`].
+//!   [`Profile`] (built in, or a motor file: [`motor_file`]) and a
+//!   [`Scenario`] (faults, the drive's duty, link faults).
 //! - [`Link`] applies the scenario's link faults to the bytes.
 //! - [`run()`] puts them on a serial line, paced in real time or as
 //!   fast as the reader takes them, and publishes the truth.
@@ -13,6 +14,7 @@ pub mod calibration;
 pub mod config;
 pub mod link;
 pub mod motor;
+pub mod motor_file;
 pub mod profile;
 pub mod run;
 pub mod scenario;
@@ -21,6 +23,10 @@ pub use board::{Board, BoardSample, Prbs};
 pub use config::{BoardSimConfig, Line, ResolveError, SimConfig, resolve};
 pub use link::{Impaired, Link, LinkAction};
 pub use motor::{Motor, MotorParams, MotorState, ThermalParams};
-pub use profile::{N_CLASSES, Profile};
+pub use motor_file::MotorFileError;
+pub use profile::{FaultEffect, N_CLASSES, Profile};
 pub use run::{SimError, SimSummary, main, run};
-pub use scenario::{LinkFault, LinkFaultKind, Scenario, ScenarioError};
+pub use scenario::{
+    DUTIES, DriveStep, DutyStep, LinkFault, LinkFaultKind, Scenario, ScenarioError, SetpointStep,
+    Target,
+};

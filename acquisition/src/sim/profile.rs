@@ -1,7 +1,14 @@
 //! Motor profiles of board-sim (SPEC §5): `paper`, calibrated to the paper's
-//! Table 4, and `ideal`, the textbook constants of Table 3.
+//! Table 4, `ideal`, the textbook constants of Table 3, and any motor a
+//! motor file describes ([`super::motor_file`]).
+
+use shared::Scaling;
+use shared::paper::RELATIVE_SIGNATURES;
 
 use super::motor::{MotorParams, ThermalParams};
+
+/// rpm per rad/s.
+const RPM_PER_RAD_S: f64 = 60.0 / std::f64::consts::TAU;
 
 /// Number of fault classes (paper Table 2).
 pub use shared::paper::N_CLASSES;
@@ -72,8 +79,8 @@ pub struct Noise {
 /// Everything board-sim needs to know about the motor and its rig.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Profile {
-    /// `paper` or `ideal`.
-    pub name: &'static str,
+    /// `paper`, `ideal`, or the motor file's name.
+    pub name: String,
     /// Electrical and mechanical constants.
     pub motor: MotorParams,
     /// Winding thermal model.
@@ -90,6 +97,8 @@ pub struct Profile {
     pub faults: [FaultEffect; N_CLASSES],
     /// Integration sub-steps per frame period.
     pub substeps: u32,
+    /// The board's sensor scaling: how it encodes the frames (SPEC §2).
+    pub scaling: Scaling,
 }
 
 impl Profile {
@@ -110,7 +119,7 @@ impl Profile {
     /// here come from `cargo run --release -p acquisition --example calibrate`.
     pub fn paper() -> Self {
         Self {
-            name: "paper",
+            name: "paper".into(),
             motor: MotorParams {
                 r20_ohm: 2.0793,
                 ke_v_per_rpm: 0.0295,
@@ -147,6 +156,7 @@ impl Profile {
                 FaultEffect { added_r_ohm: 0.0, load_nm: 0.3405 },
             ],
             substeps: 40,
+            scaling: Scaling::default(),
         }
     }
 
@@ -160,7 +170,7 @@ impl Profile {
         // The rig (inertia, friction, drive, sensors) is the paper profile's.
         let rig = Self::paper();
         Self {
-            name: "ideal",
+            name: "ideal".into(),
             motor: MotorParams { r20_ohm: 2.14, ke_v_per_rpm: 0.04, ..rig.motor },
             thermal: ThermalParams { ambient_c: 20.0, ..rig.thermal },
             wander: Wander {
@@ -178,5 +188,36 @@ impl Profile {
             ],
             ..rig
         }
+    }
+
+    /// The drive's nominal speed (rpm): its speed set-point, or in open loop
+    /// the DC model's unloaded speed at the base duty with R₂₀, from
+    /// d·V = R ī + K_E n and K_T ī = T_c + B ω (ω = n / 9.549). What a
+    /// scenario's `rpm_fraction` is a fraction of.
+    pub fn nominal_rpm(&self) -> f64 {
+        if let Some(set) = self.excitation.speed_setpoint_rpm {
+            return set;
+        }
+        let m = &self.motor;
+        let v = self.excitation.base_duty * self.supply_v;
+        let rpm = (v - m.r20_ohm * m.coulomb_nm / m.kt_nm_per_a)
+            / (m.ke_v_per_rpm + m.r20_ohm * m.viscous_nm_s / (RPM_PER_RAD_S * m.kt_nm_per_a));
+        rpm.max(0.0)
+    }
+
+    /// The paper's classes scaled to this motor ([`RELATIVE_SIGNATURES`]),
+    /// what a motor file without `[[fault]]` tables gets: class c adds
+    /// ΔR = rel_r(c) · R₂₀ in series and a load torque
+    /// T_L = rel_i(c) · (T_c + B ω_nom), i.e. rel_i(c) · K_T · ī_healthy
+    /// at the nominal speed ([`Self::nominal_rpm`]), so that the load draws
+    /// rel_i(c) times the healthy current there more.
+    pub fn scaled_faults(&self) -> [FaultEffect; N_CLASSES] {
+        let m = &self.motor;
+        let omega = self.nominal_rpm() / RPM_PER_RAD_S;
+        let healthy_torque = m.coulomb_nm + m.viscous_nm_s * omega;
+        RELATIVE_SIGNATURES.map(|(rel_r, rel_i)| FaultEffect {
+            added_r_ohm: rel_r * m.r20_ohm,
+            load_nm: rel_i * healthy_torque,
+        })
     }
 }

@@ -363,7 +363,7 @@ pub fn run(cfg: &SimConfig, on_ready: impl FnOnce(&str)) -> Result<SimSummary, S
     let line = open_line(&cfg.line, &commands_tx)?;
     on_ready(&line.name);
     tracing::info!(line = %line.name, scenario = %cfg.scenario.name,
-        profile = cfg.profile.name, fast = cfg.fast, "waiting for the master's request");
+        profile = %cfg.profile.name, fast = cfg.fast, "waiting for the master's request");
     let mut sim =
         Sim { cfg, truth, commands, commands_tx, line: Some(line), summary: SimSummary::default() };
     let Some(request) = wait_for_request(&sim.commands, &mut sim.summary, None) else {
@@ -385,7 +385,7 @@ pub fn run(cfg: &SimConfig, on_ready: impl FnOnce(&str)) -> Result<SimSummary, S
 /// `ready <line>` on stdout once the line is up.
 pub fn main(args: BoardSimArgs) -> anyhow::Result<()> {
     shared::ipc::validate_instance(&args.instance)?;
-    let file = runtime::config::load_for(&args.instance, None)?;
+    let file = runtime::config::load_for(&args.instance, args.config.as_deref())?;
     let cfg = resolve(&file, &args)?;
     let summary = run(&cfg, |name| {
         let mut out = std::io::stdout().lock();

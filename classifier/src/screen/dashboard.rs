@@ -1,5 +1,6 @@
 //! The live dashboard, drawn with ratatui from a [`View`]: the reported
-//! class, each posterior as a bar, R̂ and K̂_E over the chart span, link
+//! class with the departure's size (ΔR̂, Δī and their sd), each posterior
+//! as a bar, R̂ and K̂_E over the chart span, link
 //! health, latency percentiles, counters and the latest log lines.
 //!
 //! [`render`] draws into any backend, so tests draw into `TestBackend`.
@@ -107,6 +108,8 @@ fn render_head(frame: &mut Frame, area: Rect, m: &View) {
                         d.state().as_str().to_uppercase(),
                         Style::default().fg(state_color(d.state())).add_modifier(Modifier::BOLD),
                     ),
+                    // the departure's size, whatever the class
+                    Span::raw(format!("   {}", super::size_text(d))),
                 ]),
                 Line::raw(second),
                 Line::raw(format!(
@@ -304,6 +307,10 @@ mod tests {
                     winding_c: 33.4,
                     change_level: [0.12, 0.03],
                     since_change: 600 + k,
+                    delta_r_ohm: 0.3164,
+                    delta_r_sd: 0.0042,
+                    delta_i_a: -0.004,
+                    delta_i_sd: 0.011,
                     ..Default::default()
                 },
                 n_classes: 5,
@@ -329,6 +336,7 @@ mod tests {
         t.draw(|f| render(f, &view, &["INFO classifier started".to_owned()])).unwrap();
         let text = screen_text(&t);
         assert!(text.contains("REPORTED  2 +4 Ω on a phase"), "{text}");
+        assert!(text.contains("ΔR +0.316 Ω ± 0.004, Δī -0.004 A ± 0.011"), "{text}");
         for p in ["0.000", "0.012", "0.987", "0.001"] {
             assert!(text.contains(p), "posterior {p} missing:\n{text}");
         }

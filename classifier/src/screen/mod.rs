@@ -12,7 +12,7 @@ pub mod tui;
 use std::collections::VecDeque;
 
 use hdrhistogram::Histogram;
-use shared::{CLASS_NONE, CLASS_UNKNOWN, Diagnosis, LinkHealth};
+use shared::{CLASS_NONE, CLASS_UNKNOWN, Departure, Diagnosis, DiagnosisState, LinkHealth, why};
 
 use crate::model::{Feature, Model};
 
@@ -362,9 +362,10 @@ impl View {
             Some(d) => {
                 let _ = write!(
                     s,
-                    " class {} | state {} | instant {} | p",
+                    " class {} | state {} | {} | instant {} | p",
                     self.class_text(d.reported_class),
                     d.state().as_str(),
+                    size_text(d),
                     crate::fmt::class_label(d.instant_class)
                 );
                 let n = d.n_classes as usize;
@@ -425,6 +426,27 @@ pub fn change_text(d: &Diagnosis, period_s: f64) -> String {
     s
 }
 
+/// The size of the departure from the healthy motor, and why the instant
+/// decision named no class: `ΔR +0.165 Ω ± 0.004, Δī +0.001 A ± 0.010`, or
+/// for an `unknown` diagnosis `unknown: ΔR +0.610 Ω ± 0.020 (between
+/// classes)` ([`shared::Departure`], [`shared::why::text`]).
+pub fn size_text(d: &Diagnosis) -> String {
+    let mut s = Departure(&d.motor).to_string();
+    if s.is_empty() {
+        s.push_str("ΔR, Δī not known");
+    }
+    if d.state() == DiagnosisState::Unknown {
+        s.insert_str(0, "unknown: ");
+    }
+    let w = why::text(d.why);
+    if !w.is_empty() {
+        s.push_str(" (");
+        s.push_str(w);
+        s.push(')');
+    }
+    s
+}
+
 /// Class `c` in words, from the class names.
 pub fn class_text(names: &[String], c: i32) -> String {
     match c {
@@ -474,5 +496,38 @@ mod tests {
         assert!(line.contains("class 3 +1 kg load | state ok"), "{line}");
         assert!(line.contains("p 0.000 0.000 0.030 0.970 0.000"), "{line}");
         assert!(line.contains("link no report"), "{line}");
+        assert!(
+            line.contains("state ok | ΔR +0.000 Ω ± 0.000, Δī +0.000 A ± 0.000 | instant 3"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn an_unknown_says_how_far_and_why() {
+        let mut d = Diagnosis {
+            n_classes: 5,
+            reported_class: CLASS_UNKNOWN,
+            instant_class: CLASS_UNKNOWN,
+            state: DiagnosisState::Unknown as u8,
+            why: why::BETWEEN,
+            motor: shared::MotorState {
+                delta_r_ohm: 0.6104,
+                delta_r_sd: 0.0201,
+                ..shared::MotorState::UNKNOWN
+            },
+            ..Diagnosis::default()
+        };
+        assert_eq!(size_text(&d), "unknown: ΔR +0.610 Ω ± 0.020 (between classes)");
+        d.state = DiagnosisState::Ok as u8;
+        d.why = why::NONE;
+        d.motor.delta_i_a = 0.0;
+        d.motor.delta_i_sd = 0.01;
+        assert_eq!(size_text(&d), "ΔR +0.610 Ω ± 0.020, Δī +0.000 A ± 0.010");
+        let unknown = Diagnosis { motor: shared::MotorState::UNKNOWN, ..d };
+        assert_eq!(size_text(&unknown), "ΔR, Δī not known");
+        let mut sut = Monitor::new("motor0", &Model::paper(), 10.828, 50, 20, 60);
+        sut.record(&d, 1.0, 1);
+        let line = sut.view(shared::monotonic_ns()).plain_line();
+        assert!(line.contains("| ΔR +0.610 Ω ± 0.020, Δī +0.000 A ± 0.010 |"), "{line}");
     }
 }

@@ -30,6 +30,10 @@ fn estimate(seq: u64, r: f64) -> Estimate {
             r_ohm: r,
             ke_v_per_rpm: 0.0296,
             since_change: u64::MAX,
+            delta_r_ohm: r - 2.1819,
+            delta_r_sd: 0.004,
+            delta_i_a: 0.0005,
+            delta_i_sd: 0.01,
             ..Default::default()
         },
         r_norm_ohm: r,
@@ -100,6 +104,10 @@ fn diagnoses_every_estimate_logs_it_and_stops_on_sigterm() {
             (c, _) => c as i32,
         };
         assert_eq!(d.reported_class, want_reported, "seq {k}");
+        // the size of the departure whatever the class, and why none
+        assert_eq!(d.motor.delta_r_ohm, script[k] - 2.1819, "seq {k}");
+        let want_why = if class < 5 { shared::why::NONE } else { shared::why::FAR };
+        assert_eq!(d.why, want_why, "seq {k}");
     }
 
     let out = child.signal_and_wait(libc::SIGTERM, WATCHDOG);
@@ -133,7 +141,20 @@ fn diagnoses_every_estimate_logs_it_and_stops_on_sigterm() {
         for p in 0..5 {
             let _: f64 = row[col(&format!("p{p}"))].parse().unwrap();
         }
+        let dr: f64 = row[col("delta_r_ohm")].parse().unwrap();
+        assert!((dr - (script[k] - 2.1819)).abs() < 1e-6, "row {k}: {dr}");
+        assert_eq!(
+            [&row[col("delta_r_sd")], &row[col("delta_i_a")], &row[col("delta_i_sd")]],
+            ["0.004000", "0.000500", "0.010000"],
+            "row {k}"
+        );
+        let want_why = if k / 20 < 5 { "" } else { "far from every class" };
+        assert_eq!(row[col("why")], want_why, "row {k}");
     }
+    assert_eq!(
+        header[header.len() - 5..].join(","),
+        "delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why"
+    );
 }
 
 #[test]
@@ -167,7 +188,7 @@ fn plain_lines_on_stdout_and_torn_log_repaired() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("diagnosis.csv");
     let header = classifier::diagnosis_log::header(5);
-    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1,ok,2.06000,0.61000,33.40000,2.181900,0.002000,,,,0,0.010";
+    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1,ok,2.06000,0.61000,33.40000,2.181900,0.002000,,,,0,0.010,0.102000,0.003000,0.000500,0.010000,";
     std::fs::write(&log, format!("{header}\n{old_row}\n8,0.020,2.18")).unwrap();
     let node = shared::ipc::node("cls-test").unwrap();
     let estimates =

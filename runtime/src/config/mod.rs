@@ -425,6 +425,12 @@ impl ConfigFile {
         })
     }
 
+    /// Every layer's tables merged, a later layer's key over an earlier
+    /// one's (what the processes resolve their tables from).
+    pub fn merged(&self) -> &toml::Table {
+        &self.root
+    }
+
     /// The layers, first to last.
     pub fn layers(&self) -> impl Iterator<Item = &Origin> {
         self.layers.iter().map(|(o, _)| o)
