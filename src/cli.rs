@@ -102,6 +102,11 @@ enum Cmd {
         /// Replace an existing profile (the old one is kept beside it).
         #[arg(long)]
         force: bool,
+        /// The motor starts cold: it stood still for hours at `[motor]
+        /// ambient_c`, so the winding's start temperature is known (a run
+        /// that says otherwise fails).
+        #[arg(long)]
+        cold: bool,
         /// board-sim's motor: a motor file or a shipped motor's name
         /// (default: `[board_sim]`).
         #[arg(long, conflicts_with = "port")]
@@ -463,7 +468,8 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
     shared::shutdown::install()?;
     match cli.cmd {
         Cmd::Demo { fast, scenario, seed, profile, motor, common } => {
-            let src = Source::Sim(SimBoard { scenario, seed, profile, motor, fast, duration_s: None });
+            let src =
+                Source::Sim(SimBoard { scenario, seed, profile, motor, fast, duration_s: None });
             let opts = options(&common, src, format!("demo-{}", std::process::id()), false)?;
             print!("{}", demo::demo(&demo_options(opts, &common))?.summary);
         }
@@ -479,6 +485,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
             state_dir,
             lossless,
             force,
+            cold,
             motor,
             scenario,
             seed,
@@ -493,6 +500,7 @@ pub fn dispatch(cli: Cli) -> anyhow::Result<()> {
                 state_dir,
                 lossless,
                 force,
+                cold,
                 sim,
             };
             let c = commission::commission(&o)?;

@@ -8,27 +8,46 @@
 //!
 //! - **Electrical and thermal**, per frame (SPEC; [`crate::ThermalModel`]):
 //!   ```text
-//!   v̄ = pwm·V_supply = R(T)·ī + K_E·ω,   R(T) = R₂₀ (1 + α (T − 20 °C))
-//!   τ dT/dt = T_amb + R_th·ī²R(T) − T
+//!   v̄ (1 + s_j) = R(T)·ī + K_E·ω,   v̄ = pwm·V_supply,   Σ_j s_j = 0
+//!   R(T) = R₂₀ (1 + α (T − 20 °C)),  τ dT/dt = T_amb + R_th·ī²R(T) − T
 //!   ```
+//!   s_j is the bridge supply's relative gain over block j of [`GAIN_S`]:
+//!   v̄ takes the supply as nominal, and its wander, a few 0.1 % of v̄, is
+//!   several times as much of R ī when the back-EMF is most of v̄: it
+//!   would otherwise look like heating. K_E is one constant, so each
+//!   block's PRBS tells its gain from its R; Σ s_j = 0 makes the nominal
+//!   supply the run's mean. A row has one gain column, so the blocks are
+//!   eliminated one by one (the Schur complement of their diagonal): the
+//!   fit stays O(frames) whatever the blocks.
 //!   For a fixed τ the temperature is linear in the unknowns:
 //!   T_k = T_amb + (T₀ − T_amb)·e_k + R_th·f_k, with e_k = e^(−t_k/τ) and
 //!   f_k the first-order filter of the heat (exact per frame with the heat
-//!   held), so v̄ = x₁·ī + x₂·f ī + x₃·e ī + K_E·ω is linear least squares
-//!   in x₁ = R₂₀ (1 + α (T_amb − 20)), x₂ = R₂₀ α R_th and
-//!   x₃ = R₂₀ α (T₀ − T_amb) (x₃ is known when [`Given::start_c`] is). τ
-//!   minimises the residual: a log grid from 10 s to 5 h, then golden
-//!   section. The heat is R(T_k) times ī's mean square over the period (ī
-//!   ramps from (v̄_k − K_E ω_{k−1})/R to the sample: a fast rotor's PRBS
-//!   steps heat 8 % more than the samples show); R(T_k) and K_E come from
-//!   an ordinary fit first, then from the previous pass. At the optimum τ
-//!   the estimate is by instrumental variables: ī instrumented by
+//!   held), so v̄ = x₁·ī + x₂·f ī + x₃·e ī + K_E·ω − s_j v̄ is linear least
+//!   squares in x₁ = R₂₀ (1 + α (T_amb − 20)), x₂ = R₂₀ α R_th,
+//!   x₃ = R₂₀ α (T₀ − T_amb) (x₃ is known when [`Given::start_c`] is) and
+//!   the gains. τ first minimises the residual: a log grid from 10 s to
+//!   5 h, then golden section. The heat is R(T_k) times ī's mean square
+//!   over the period (ī ramps from (v̄_k − K_E ω_{k−1})/R to the sample: a
+//!   fast rotor's PRBS steps heat 8 % more than the samples show); R(T_k)
+//!   and K_E come from an ordinary fit first, then from the previous pass.
+//!   Then the estimate is by instrumental variables: ī instrumented by
 //!   (v̄ − K_E ω̃)/R(T), ω by ω̃ = (ω_{k−1} + ω_{k+1})/2, which hold none of
 //!   frame k's own noise and quantisation (least squares takes them as
-//!   signal: −0.5 % on R of a small motor, +0.7 % on a fast one).
+//!   signal: with the gains only the PRBS's swings within each block are
+//!   left to measure R by, and its τ is off by as much as a quarter), and
+//!   τ moves by Gauss–Newton steps (∂v̂/∂τ as one more column) until the
+//!   instrumental-variables estimate has none left.
 //!   With the heat nearly constant, T₀ and R_th trade against each other
 //!   (only the asymptote T_amb + R_th·P is seen): give `start_c` on a cold
 //!   start, or vary the load.
+//!   The winding's inductance is not identified, and cannot be from
+//!   samples at the period's end: the sample lags (v̄ − K_E ω)/R by
+//!   (L/R)(K_E/R)·dω/dt, and dω/dt = K_T (ī − ī_load(ω))/J is itself ī and
+//!   ω, so the frames satisfy v̄ = (R − ε)·ī + (K_E + ε·dī_load/dω)·ω +
+//!   ε·ī_load(0) exactly, ε/R = τ_e/τ_m = (L/R)/(J R/(K_E K_T)). R₂₀ is
+//!   then low by τ_e/τ_m (1 % for an L/R of 1 ms and a mechanical time
+//!   constant of 0.1 s): the resistance the estimator's RLS sees in the
+//!   same frames.
 //! - **The healthy current** ([`HealthyCurrent`]) over 1 s windows:
 //!   mean ī = i₀ + i₁·ω̄/1000 + i₂·(Δω/Δt)/1000. The window's acceleration
 //!   is the difference of the speeds at its ends, so the frame-to-frame
@@ -45,12 +64,15 @@
 //! and the ambient's wander, a slow speed's quantisation), so σ²(ZᵀX)⁻¹
 //! would flatter the fit. The covariance is the sandwich
 //! (ZᵀX)⁻¹ (Σ_b s_b s_bᵀ) (ZᵀX)⁻ᵀ over [`BLOCKS`] contiguous blocks b of
-//! the run (s_b = Σ_{k∈b} z_k e_k, Z the instruments; Z = X for least
-//! squares): σ²(XᵀX)⁻¹ for white residuals, larger as their correlation
-//! spans more of a block. τ's sd comes from the same covariance with the
-//! model's derivative ∂v̂/∂τ as one more column (Gauss–Newton at the
-//! optimum), R₂₀, R_th and T₀ from x by the delta method. They do not
-//! count the model's own errors (the heat's ramp, a drifting ambient).
+//! the run (s_b = Σ_{k∈b} z_k e_k, Z the instruments with each gain
+//! eliminated; Z = X for least squares): σ²(XᵀX)⁻¹ for white residuals,
+//! larger as their correlation spans more of a block. τ's sd comes from
+//! the same covariance with the model's derivative ∂v̂/∂τ as one more
+//! column (Gauss–Newton at the optimum), R₂₀, R_th and T₀ from x by the
+//! delta method. R₂₀ and K_E scale with the supply, whose run mean is
+//! taken as the nominal: their sd also holds that mean's own sd, from the
+//! gains' power at the lowest frequencies. They do not count the model's
+//! own errors (the heat's ramp, a drifting ambient, the inductance).
 
 use std::fmt;
 
@@ -86,6 +108,9 @@ pub const STEADY_REL: f64 = 0.03;
 pub const SPEED_SPREAD_REL: f64 = 0.03;
 /// The gate's limits are the largest steps seen times this.
 pub const GATE_MARGIN: f64 = 1.5;
+/// Standard deviations by which the start temperature fitted from the run
+/// may differ from the one given before that is [`Missing::StartMismatch`].
+pub const START_MISMATCH_SD: f64 = 4.0;
 /// s, the blocks over which the supply's relative gain is taken constant
 /// (see the module doc): shorter than the supply's wander, long enough
 /// for its PRBS to tell R from K_E within each.
@@ -99,7 +124,8 @@ const TAU_GRID: usize = 20;
 /// Golden-section stop: the bracket's width in ln τ (0.1 %, a tenth of
 /// τ's sd from a good run).
 const TAU_TOLERANCE: f64 = 1e-3;
-/// ln τ either side of the last optimum searched once the heat changed.
+/// ln τ either side of the last optimum searched once the heat changed,
+/// and the largest Gauss–Newton step of τ in ln τ.
 const TAU_REFINE: f64 = 0.1;
 /// Passes that recompute the heat ī²R(T_k) with the last fit's R(T_k).
 const HEAT_PASSES: usize = 2;
@@ -126,6 +152,7 @@ pub struct Given {
     pub pwm_min: f64,
     /// °C, the winding's temperature at the first frame when it is known
     /// (a motor that stood still for hours: the ambient); `None` fits it.
+    /// A start the run contradicts is [`Missing::StartMismatch`].
     pub start_c: Option<f64>,
 }
 
@@ -193,6 +220,16 @@ pub enum Missing {
         r20_rel_sd: f64,
         /// °C, the start temperature, fitted (sd 0 when given).
         start: Uncertain,
+    },
+    /// The start temperature given ([`Given::start_c`]) is not the one the
+    /// run shows: fitted from the run instead, the winding started
+    /// elsewhere, by more than [`START_MISMATCH_SD`] sd (the motor was not
+    /// cold, or the ambient is not `ambient_c`).
+    StartMismatch {
+        /// °C, the start temperature given.
+        given_c: f64,
+        /// °C, the start temperature fitted from the run.
+        fitted: Uncertain,
     },
     /// The speed never changed: the healthy current's speed slope is not
     /// known (it is 0 in [`Identified::healthy`], i₀ the current at `rpm`).
@@ -266,6 +303,13 @@ impl fmt::Display for Missing {
                 "R₂₀ not referred to 20 °C (± {:.1} %): the run's temperatures do not pin the \
                  winding's thermal constants; run longer, or change the load during the run",
                 100.0 * r20_rel_sd
+            ),
+            Self::StartMismatch { given_c, fitted } => write!(
+                f,
+                "the winding did not start at the {given_c:.1} °C given: the run says \
+                 {:.1} ± {:.1} °C; give the start temperature only when the motor stood still \
+                 for hours at the ambient given, or leave it out",
+                fitted.value, fitted.sd
             ),
             Self::OneSpeed { rpm } => write!(
                 f,
@@ -384,6 +428,7 @@ pub fn identify(obs: &[Observation], given: &Given) -> Identified {
             out.missing
                 .push(Missing::StartTemperature { r20_rel_sd: el.r20.rel_sd(), start: el.start });
         }
+        out.missing.extend(start_mismatch(&fr, given, block));
     } else {
         out.missing.push(Missing::NoExcitation {
             i_rel_spread: fr.i_rel_spread(),
@@ -403,6 +448,15 @@ pub fn identify(obs: &[Observation], given: &Given) -> Identified {
 /// Whether a relative sd is within `limit` (not when it is NaN).
 fn known_to(rel_sd: f64, limit: f64) -> bool {
     rel_sd <= limit
+}
+
+/// StartMismatch when a start temperature is given and the fit without it
+/// puts the start elsewhere by more than [`START_MISMATCH_SD`] of its sd.
+fn start_mismatch(fr: &Frames, given: &Given, block: usize) -> Option<Missing> {
+    let given_c = given.start_c?;
+    let fitted = electrical(fr, &Given { start_c: None, ..*given }, block)?.start;
+    ((fitted.value - given_c).abs() > START_MISMATCH_SD * fitted.sd)
+        .then_some(Missing::StartMismatch { given_c, fitted })
 }
 
 /// NoHeating when the winding's temperature barely moved or R_th or τ is
@@ -643,8 +697,8 @@ impl Moments {
             self.zy[r] += z[r] * y;
             self.xx[r] += x[r] * x[r];
             self.zz[r] += z[r] * z[r];
-            for c in 0..p {
-                self.zx[r][c] += z[r] * x[c];
+            for (zx, x) in self.zx[r].iter_mut().zip(&x[..p]) {
+                *zx += z[r] * x;
             }
         }
         self.yy += y * y;
@@ -664,7 +718,7 @@ impl Moments {
 
     /// The parameters; `None` when the columns cannot be separated. With
     /// gains, block j's s_j = (β_j − u_jᵀθ − λ)/D_j is eliminated into
-    /// (Z_ᵀX − Σ u_z u_xᵀ/D) θ − (Σ u_z/D) λ = Zᵀy − Σ u_z β/D and
+    /// (ZᵀX − Σ u_z u_xᵀ/D) θ − (Σ u_z/D) λ = Zᵀy − Σ u_z β/D and
     /// −(Σ u_xᵀ/D) θ − (Σ 1/D) λ = −Σ β/D. Solved with the columns scaled
     /// to unit norm, so that volts, amperes and rpm meet as equals.
     fn solve(&self) -> Option<Solution> {
@@ -686,7 +740,8 @@ impl Moments {
             rhs[p] -= g.beta / g.d;
         }
         let lambda_scale = if q > p { (-m[(p, p)]).sqrt() } else { 1.0 };
-        let scale = |norms: &[f64; MAXP], r: usize| if r < p { norms[r].sqrt() } else { lambda_scale };
+        let scale =
+            |norms: &[f64; MAXP], r: usize| if r < p { norms[r].sqrt() } else { lambda_scale };
         let (sr, sc): (Vec<f64>, Vec<f64>) =
             (0..q).map(|r| (scale(&self.zz, r), scale(&self.xx, r))).unzip();
         if sr.iter().chain(&sc).any(|s| !(*s > 0.0 && s.is_finite())) {
@@ -716,8 +771,13 @@ impl Moments {
     /// yᵀy − θᵀXᵀy − Σ_j s_j β_j at the constrained optimum.
     fn rss(&self, sol: &Solution) -> f64 {
         let fitted: f64 = (0..self.p).map(|r| sol.theta[r] * self.zy[r]).sum();
-        let gained: f64 =
-            self.gains.iter().zip(&sol.gains).filter(|(g, _)| g.d > 0.0).map(|(g, s)| g.beta * s).sum();
+        let gained: f64 = self
+            .gains
+            .iter()
+            .zip(&sol.gains)
+            .filter(|(g, _)| g.d > 0.0)
+            .map(|(g, s)| g.beta * s)
+            .sum();
         (self.yy - fitted - gained).max(0.0)
     }
 }
@@ -822,7 +882,6 @@ fn moments_at(fr: &Frames, heat: &[f64], tau: f64, layout: Layout) -> Moments {
     mo
 }
 
-
 fn rss_at(fr: &Frames, heat: &[f64], ln_tau: f64, layout: Layout) -> f64 {
     let mo = moments_at(fr, heat, ln_tau.exp(), layout);
     mo.solve().map_or(f64::INFINITY, |sol| mo.rss(&sol))
@@ -916,9 +975,7 @@ fn r_trajectory(fr: &Frames, heat: &[f64], tau: f64, layout: Layout, x: &DVector
 fn electrical(fr: &Frames, given: &Given, block: usize) -> Option<Electrical> {
     let c = heating_factor(given.ambient_c);
     let alpha = COPPER_ALPHA_PER_K;
-    let layout = Layout {
-        k0: given.start_c.map(|t0| alpha * (t0 - given.ambient_c) / c),
-    };
+    let layout = Layout { k0: given.start_c.map(|t0| alpha * (t0 - given.ambient_c) / c) };
     let (r0, ke0) = ordinary(fr)?;
     let mut heat = heat_of(fr, &vec![r0; fr.t.len()], ke0);
     let mut ln_tau = search_tau(fr, &heat, layout);
@@ -1024,10 +1081,6 @@ fn final_fit(
     let d = design(fr, heat, tau, layout, x);
     let gain = Some(&d.gain[..]);
     let x = robust_fit(&d.x, Some(&d.z), &d.y, p, block, gain)?;
-    if let Some(ls) = robust_fit(&d.x, None, &d.y, p, block, gain) {
-        eprintln!("XX IV sd {:?}", (0..p).map(|r| x.cov[(r, r)].sqrt() / x.theta[r].abs()).collect::<Vec<_>>());
-        eprintln!("XX LS sd {:?}", (0..p).map(|r| ls.cov[(r, r)].sqrt() / ls.theta[r].abs()).collect::<Vec<_>>());
-    }
     let with_tau = robust_fit(&d.x, Some(&d.z), &d.y, p + 1, block, gain);
     let tau_seen = with_tau.is_some();
     let fit = with_tau.unwrap_or_else(|| {
@@ -1086,7 +1139,6 @@ fn final_fit(
         residual_sd: (fit.rss / fr.used as f64).sqrt(),
     })
 }
-
 
 /// The sd of the run's mean supply about the nominal one, relative. The
 /// gains have mean 0 (the nominal supply is the supply's long-run mean),
@@ -1309,6 +1361,72 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+    }
+
+    /// The gains eliminated block by block solve the same constrained least
+    /// squares as the dense system with one column per block.
+    #[test]
+    fn eliminated_gains_match_the_dense_constrained_fit() {
+        let (n, p, blocks) = (48, 2, 4);
+        // a deterministic, irregular design: y = 2 a + 0.5 b with gains
+        let rows: Vec<([f64; MAXP], f64, usize)> = (0..n)
+            .map(|k| {
+                let (a, b) = (1.0 + ((k * 7) % 5) as f64 * 0.3, 3.0 + ((k * 3) % 7) as f64 * 0.2);
+                let j = k * blocks / n;
+                let gain = [0.01, -0.02, 0.015, -0.005][j];
+                let noise = ((k * 13) % 11) as f64 * 1e-3;
+                ([a, b, 0.0, 0.0, 0.0], (2.0 * a + 0.5 * b + noise) / (1.0 + gain), j)
+            })
+            .collect();
+        let mut mo = Moments::new(p);
+        for (x, y, j) in &rows {
+            mo.add(x, x, *y, Some(*j));
+        }
+        let sol = mo.solve().unwrap();
+        // KKT of min |y − X θ + s_j y|² subject to Σ s_j = 0, dense
+        let q = p + blocks;
+        let x = DMatrix::from_fn(n, q, |k, c| {
+            let (row, y, j) = &rows[k];
+            if c < p {
+                row[c]
+            } else if c - p == *j {
+                -y
+            } else {
+                0.0
+            }
+        });
+        let y = DVector::from_fn(n, |k, _| rows[k].1);
+        let mut kkt = DMatrix::zeros(q + 1, q + 1);
+        kkt.view_mut((0, 0), (q, q)).copy_from(&(x.transpose() * &x));
+        for c in p..q {
+            (kkt[(q, c)], kkt[(c, q)]) = (1.0, 1.0);
+        }
+        let mut rhs = DVector::zeros(q + 1);
+        rhs.rows_mut(0, q).copy_from(&(x.transpose() * &y));
+        let dense = kkt.lu().solve(&rhs).unwrap();
+        for r in 0..p {
+            assert!((sol.theta[r] - dense[r]).abs() < 1e-9, "{} vs {}", sol.theta[r], dense[r]);
+        }
+        for j in 0..blocks {
+            assert!((sol.gains[j] - dense[p + j]).abs() < 1e-9, "{:?}", sol.gains);
+        }
+        let residual = &y - &x * dense.rows(0, q);
+        assert!((mo.rss(&sol) - residual.norm_squared()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_cycle_the_run_spans_averages_out_of_the_supply_mean_and_a_slow_one_does_not() {
+        let n = 240;
+        let cycle = |m: usize| -> Vec<f64> {
+            (0..n)
+                .map(|j| 0.02 * (std::f64::consts::TAU * (m * j) as f64 / n as f64).sin())
+                .collect()
+        };
+        assert!(supply_mean_sd(&cycle(3)) < 1e-12);
+        // one cycle over the run: its power n A²/4 at the lowest frequency
+        // only, averaged with the next one's (none)
+        let expected = (n as f64 * 0.02f64.powi(2) / 4.0 / 2.0 / n as f64).sqrt();
+        assert!((supply_mean_sd(&cycle(1)) - expected).abs() < 1e-12);
     }
 
     #[test]

@@ -66,8 +66,9 @@ pub use checkpoint::{
 pub use config::{CHECKPOINT_FILE, EstimatorConfig, RunOptions, resolve};
 pub use gate::{Gate, GateSettings};
 pub use identify::{
-    BLOCKS, GAIN_S, GATE_MARGIN, Given, Identified, MAX_ELECTRICAL_REL_SD, MAX_THERMAL_REL_SD, MIN_RISE_K,
-    MIN_RUN_S, Missing, SPEED_SPREAD_REL, STEADY_REL, STEADY_S, Uncertain, WINDOW_S, identify,
+    BLOCKS, GAIN_S, GATE_MARGIN, Given, Identified, MAX_ELECTRICAL_REL_SD, MAX_THERMAL_REL_SD,
+    MIN_RISE_K, MIN_RUN_S, Missing, SPEED_SPREAD_REL, START_MISMATCH_SD, STEADY_REL, STEADY_S,
+    Uncertain, WINDOW_S, identify,
 };
 pub use model::{
     HealthyCurrent, ModelSettings, MotorEstimator, MotorSettings, Settings, SettingsError,

@@ -132,16 +132,19 @@ fn simulate(m: &Motor, d: &Duty, seconds: f64, start_c: f64, seed: u64) -> Vec<O
             let v = duty * m.v_supply * (1.0 + wander);
             for _ in 0..SUBSTEPS {
                 let r = m.r_at(temp);
+                let q = m.l_h / r;
                 let accel = |i: f64| (m.kt * i - m.coulomb - m.viscous * omega - m.load) / m.j;
-                // L dī/dt = v − R ī − K_E ω, exact over the sub-step with ω
-                // held at its predicted end: ī at the end is the one of the
-                // end's speed (held at the start, it would lag by the
-                // sub-step, as an inductance of R·h would)
-                let ahead = (omega + h * accel(i)).max(0.0);
-                let i_inf = (v - m.ke * ahead / RAD_S_PER_RPM) / r;
-                let decay = (-h * r / m.l_h).exp();
-                let i_mean = i_inf + (i - i_inf) * (1.0 - decay) * m.l_h / (r * h);
-                i = i_inf + (i - i_inf) * decay;
+                // L dī/dt = v − R ī − K_E ω(t) exact over the sub-step, with ω
+                // ramping at the slope ī at its start gives: ī lags the
+                // current (v − K_E ω)/R by q·(K_E/R)·dω/dt, q = L/R, plus
+                // the start's transient decaying with q
+                let (e0, slope) = (m.ke * omega / RAD_S_PER_RPM, m.ke * accel(i) / RAD_S_PER_RPM);
+                let lag = q * slope / r;
+                let transient = i - (v - e0) / r - lag;
+                let decay = (-h / q).exp();
+                let i_mean =
+                    (v - e0 - slope * h / 2.0) / r + lag + transient * q / h * (1.0 - decay);
+                i = (v - e0 - slope * h) / r + lag + transient * decay;
                 omega = (omega + h * accel(i_mean)).max(0.0);
                 let t_inf = m.ambient_c + m.r_th * i_mean * i_mean * r;
                 temp = t_inf + (temp - t_inf) * (-h / m.tau_s).exp();
@@ -375,12 +378,18 @@ fn identifies_the_paper_motor_under_a_heavier_load_from_its_start_temperature() 
 
 #[test]
 fn identifies_a_warm_start() {
-    let (m, d) = (pump(), changing(&[400.0, 700.0, 300.0, 600.0], 300.0, 0.03));
+    let (m, d) = (pump(), changing(&[400.0, 700.0, 300.0, 600.0, 350.0, 650.0], 300.0, 0.03));
     // warm from an earlier run: the winding cools, then heats again
-    let obs = simulate(&m, &d, 1200.0, 55.0, 4);
+    let obs = simulate(&m, &d, 1800.0, 55.0, 4);
     let id = identify(&obs, &given(&m));
     assert_identifies("pump, warm start", &m, &d, &obs, &id);
     assert!((id.start_c.value - 55.0).abs() < 3.0 * id.start_c.sd, "{:?}", id.start_c);
+    // taken for a cold start, the run says otherwise
+    let id = identify(&obs, &Given { start_c: Some(m.ambient_c), ..given(&m) });
+    let mismatch = id.missing.iter().find(|m| matches!(m, Missing::StartMismatch { .. }));
+    let text = mismatch.unwrap_or_else(|| panic!("{:?}", id.missing)).to_string();
+    println!("{text}");
+    assert!(text.starts_with("the winding did not start at the 30.0 °C given"), "{text}");
 }
 
 fn no_heating(id: &Identified) -> &Missing {

@@ -31,9 +31,11 @@
 //!    `unknown` episodes, and the `changing` episodes after start-up
 //!    (runs of `changing` in the run's `timeline.csv`, which is removed
 //!    once read: a day is hundreds of MB). A `changing` episode is *long*
-//!    ([`long_changing`]) unless it starts within [`CHANGE_WINDOW_S`] after
-//!    a set-point change and lasts at most that change's `ramp_s` +
-//!    [`TRANSIENT_MARGIN_S`]: the set-point's own transient. Also the
+//!    ([`long_changing`]) unless it starts within the change's `ramp_s` +
+//!    [`CHANGE_WINDOW_S`] after a set-point change (the ramp's end, where
+//!    the acceleration steps, is part of the change) and lasts at most
+//!    that change's `ramp_s` + [`TRANSIENT_MARGIN_S`]: the set-point's own
+//!    transient. Also the
 //!    diagnoses and the changes the estimator detected.
 //!
 //! `bench.csv` in the output folder has one row per motor and run (kind
@@ -49,15 +51,16 @@
 //! | `transitions` | transitions | onsets and recoveries measured |
 //! | `not_isolated` | transitions | of them, not isolated by the next step |
 //! | `median_delay_s`, `max_delay_s` | transitions | isolation delay over the isolated ones (s of motor time) |
-//! | `wrong` | transitions, fault-free | diagnoses that named a wrong class |
+//! | `wrong` | transitions, fault-free | diagnoses that named a wrong class (the halfway fault's not counted) |
 //! | `halfway_truth_ohm` | transitions | the halfway fault's added resistance (Ω) |
 //! | `halfway_unknown_share` | transitions | share of `unknown` in its steady part |
+//! | `halfway_wrong` | transitions | diagnoses during the halfway fault naming a class other than 0 and 1 |
 //! | `halfway_dr_ohm`, `halfway_dr_err_pct` | transitions | mean ΔR̂ there (Ω) and its error (% of the truth) |
 //! | `hours` | fault-free | motor hours |
 //! | `diagnoses` | transitions, fault-free | diagnoses received |
 //! | `false_alarms` | fault-free | episodes of a class other than 0 |
-//! | `unknown_episodes` | fault-free | episodes of `unknown` after start-up |
-//! | `changing_episodes`, `long_changing` | fault-free | `changing` episodes after start-up, and the long ones |
+//! | `unknown_episodes`, `unknown_s` | fault-free | episodes of `unknown` after start-up, and their total time (s) |
+//! | `changing_episodes`, `long_changing`, `longest_changing_s` | fault-free | `changing` episodes after start-up, the long ones, the longest (s) |
 //! | `changes` | fault-free | changes the estimator detected |
 //!
 //! Principal types: [`MotorBench`] (what to run), [`MotorResult`] (what
@@ -191,10 +194,14 @@ pub struct FaultFree {
     pub false_alarms: usize,
     /// Episodes of `unknown` after start-up.
     pub unknown_episodes: usize,
+    /// Their total motor time (s).
+    pub unknown_s: f64,
     /// Episodes of `changing` after start-up.
     pub changing_episodes: usize,
     /// Of them, longer than a set-point's transient ([`long_changing`]).
     pub long_changing: usize,
+    /// The longest of them (s; 0: none).
+    pub longest_changing_s: f64,
     /// Changes the estimator detected.
     pub changes: u64,
 }
@@ -312,6 +319,9 @@ pub fn scenario_text(s: &Scenario) -> String {
     t
 }
 
+/// A stretch of motor time: (start, end) (s).
+pub type Span = (f64, f64);
+
 /// Runs of consecutive diagnoses in one state, fed in time order:
 /// (start, end) motor times, the end being the last diagnosis in it.
 /// Diagnoses before the first one out of the state (the start-up) are not
@@ -319,8 +329,8 @@ pub fn scenario_text(s: &Scenario) -> String {
 #[derive(Debug, Clone, Default)]
 pub struct Episodes {
     started: bool,
-    open: Option<(f64, f64)>,
-    done: Vec<(f64, f64)>,
+    open: Option<Span>,
+    done: Vec<Span>,
 }
 
 impl Episodes {
@@ -335,7 +345,7 @@ impl Episodes {
     }
 
     /// The episodes, the one still open at the end included.
-    pub fn finish(mut self) -> Vec<(f64, f64)> {
+    pub fn finish(mut self) -> Vec<Span> {
         self.done.extend(self.open.take());
         self.done
     }
@@ -343,14 +353,14 @@ impl Episodes {
 
 /// How many of the `changing` `episodes` are longer than a set-point's
 /// own transient: an episode is a change's transient when it starts within
-/// [`CHANGE_WINDOW_S`] after the change (`changes`: (at_s, ramp_s)) and
+/// ramp_s + [`CHANGE_WINDOW_S`] after the change (`changes`: (at_s, ramp_s)) and
 /// lasts at most its ramp_s + [`TRANSIENT_MARGIN_S`]; every other is long.
-pub fn long_changing(episodes: &[(f64, f64)], changes: &[(f64, f64)]) -> usize {
+pub fn long_changing(episodes: &[Span], changes: &[(f64, f64)]) -> usize {
     episodes
         .iter()
         .filter(|&&(start, end)| {
             !changes.iter().any(|&(at, ramp)| {
-                (at..=at + CHANGE_WINDOW_S).contains(&start)
+                (at..=at + ramp + CHANGE_WINDOW_S).contains(&start)
                     && end - start <= ramp + TRANSIENT_MARGIN_S
             })
         })
@@ -408,6 +418,8 @@ fn commission_motor(
         state_dir: Some(dir.join("state")),
         lossless: false,
         force: true,
+        // commission-20min starts the winding at ambient (cold_start)
+        cold: true,
         sim: SimBoard {
             motor: Some(motor.to_owned()),
             scenario: Some("commission-20min".into()),
@@ -583,14 +595,16 @@ fn fault_free_run(
         wrong: seg.wrong,
         false_alarms: seg.wrong_episodes,
         unknown_episodes: unknown.len(),
+        unknown_s: unknown.iter().fold(0.0, |sum, (s, e)| sum + e - s),
         changing_episodes: changing.len(),
         long_changing: long_changing(&changing, &changes),
+        longest_changing_s: changing.iter().map(|(s, e)| e - s).fold(0.0, f64::max),
         changes: seen.last_diagnosis.map_or(0, |d| d.changes),
     })
 }
 
 /// The `changing` and the `unknown` episodes of a `timeline.csv`.
-fn state_episodes(file: &Path) -> anyhow::Result<(Vec<(f64, f64)>, Vec<(f64, f64)>)> {
+fn state_episodes(file: &Path) -> anyhow::Result<(Vec<Span>, Vec<Span>)> {
     let mut r = csv::Reader::from_path(file)
         .map_err(|e| anyhow::anyhow!("{}: cannot read ({e})", file.display()))?;
     let h = r.headers()?.clone();
@@ -629,8 +643,8 @@ fn bench_motor(
     next_instance: &mut impl FnMut() -> String,
     progress: &mut impl FnMut(&str),
 ) -> anyhow::Result<MotorResult> {
+    let profile = Profile::load(motor)?;
     let arg = motor_arg(motor)?;
-    let profile = Profile::load(&arg)?;
     let name = profile.name.clone();
     let dir = b.out.join(slug(&name));
     let mut result = MotorResult {
@@ -729,7 +743,7 @@ fn transitions_line(runs: &[TransitionsRun]) -> String {
     )
 }
 
-const CSV_HEADER: [&str; 24] = [
+const CSV_HEADER: [&str; 27] = [
     "motor",
     "kind",
     "seed",
@@ -745,14 +759,17 @@ const CSV_HEADER: [&str; 24] = [
     "wrong",
     "halfway_truth_ohm",
     "halfway_unknown_share",
+    "halfway_wrong",
     "halfway_dr_ohm",
     "halfway_dr_err_pct",
     "hours",
     "diagnoses",
     "false_alarms",
     "unknown_episodes",
+    "unknown_s",
     "changing_episodes",
     "long_changing",
+    "longest_changing_s",
     "changes",
 ];
 
@@ -783,9 +800,10 @@ fn transitions_row(motor: &str, t: &TransitionsRun) -> Vec<String> {
         ("not_isolated", never.to_string()),
         ("median_delay_s", num(median(&mut d), 3)),
         ("max_delay_s", num(max, 3)),
-        ("wrong", (wrong + h.wrong).to_string()),
+        ("wrong", wrong.to_string()),
         ("halfway_truth_ohm", num(h.truth_ohm, 4)),
         ("halfway_unknown_share", num(h.unknown_share, 4)),
+        ("halfway_wrong", h.wrong.to_string()),
         ("halfway_dr_ohm", num(h.delta_r_ohm, 4)),
         ("halfway_dr_err_pct", num(pct(h.delta_r_ohm, h.truth_ohm), 2)),
         ("diagnoses", t.diagnoses.to_string()),
@@ -802,8 +820,10 @@ fn fault_free_row(motor: &str, f: &FaultFree) -> Vec<String> {
         ("diagnoses", f.diagnoses.to_string()),
         ("false_alarms", f.false_alarms.to_string()),
         ("unknown_episodes", f.unknown_episodes.to_string()),
+        ("unknown_s", num(f.unknown_s, 2)),
         ("changing_episodes", f.changing_episodes.to_string()),
         ("long_changing", f.long_changing.to_string()),
+        ("longest_changing_s", num(f.longest_changing_s, 2)),
         ("changes", f.changes.to_string()),
     ])
 }
@@ -867,7 +887,7 @@ fn format_motor(s: &mut String, m: &MotorResult) {
     let runs: Vec<TransitionsRun> =
         m.transitions.iter().filter_map(|t| t.as_ref().ok()).cloned().collect();
     let (mut d, never, wrong) = delays(&runs);
-    let wrong = wrong + runs.iter().map(|r| r.halfway.wrong).sum::<usize>();
+    let half_wrong: usize = runs.iter().map(|r| r.halfway.wrong).sum();
     let max = d.iter().copied().fold(f64::NAN, f64::max);
     let n = |v: f64| v.is_finite().then_some(v);
     let share = n(runs.iter().map(|r| r.halfway.unknown_share).sum::<f64>() / runs.len() as f64);
@@ -877,7 +897,7 @@ fn format_motor(s: &mut String, m: &MotorResult) {
     let ff = m.fault_free.as_ref().and_then(|f| f.as_ref().ok());
     let _ = writeln!(
         s,
-        "{:<13} {:>7} {:>7} {:>6} {:>6} | {:>5} {:>5} {:>5} {:>5} | {:>7} {:>7} | {:>9} {:>6} {:>8}",
+        "{:<13} {:>7} {:>7} {:>6} {:>6} | {:>5} {:>5} {:>5} {:>5} | {:>6} {:>6} {:>5} | {:>9} {:>6} {:>8}",
         m.motor,
         idv(|i| i.r20_pct, 2),
         idv(|i| i.ke_pct, 2),
@@ -889,6 +909,7 @@ fn format_motor(s: &mut String, m: &MotorResult) {
         if runs.is_empty() { "-".into() } else { wrong.to_string() },
         share.map_or("-".into(), |v| format!("{:.1}", 100.0 * v)),
         dr_err.map_or("-".into(), |v| signed(v, 1)),
+        if runs.is_empty() { "-".into() } else { half_wrong.to_string() },
         ff.map_or("-".into(), |f| format!("{:.2}", f.false_alarms as f64 * 24.0 / f.hours)),
         ff.map_or("-".into(), |f| f.unknown_episodes.to_string()),
         ff.map_or("-".into(), |f| format!("{}/{}", f.long_changing, f.changing_episodes)),
@@ -915,7 +936,7 @@ pub fn format(b: &MotorBench, results: &[MotorResult]) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<13} {:^29} | {:^23} | {:^15} | {:^25}",
+        "{:<13} {:^29} | {:^23} | {:^19} | {:^25}",
         "motor",
         "identification error",
         "isolation (onset+recovery)",
@@ -924,7 +945,7 @@ pub fn format(b: &MotorBench, results: &[MotorResult]) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<13} {:>7} {:>7} {:>6} {:>6} | {:>5} {:>5} {:>5} {:>5} | {:>7} {:>7} | {:>9} {:>6} {:>8}",
+        "{:<13} {:>7} {:>7} {:>6} {:>6} | {:>5} {:>5} {:>5} {:>5} | {:>6} {:>6} {:>5} | {:>9} {:>6} {:>8}",
         "",
         "R20 %",
         "K_E %",
@@ -936,6 +957,7 @@ pub fn format(b: &MotorBench, results: &[MotorResult]) -> String {
         "wrong",
         "unk %",
         "ΔR %",
+        "wrong",
         "false/24h",
         "unk",
         "long/chg"
@@ -945,8 +967,8 @@ pub fn format(b: &MotorBench, results: &[MotorResult]) -> String {
     }
     let _ = writeln!(
         s,
-        "wrong: diagnoses naming neither the step's class nor the one before; long/chg: changing episodes longer than \
-         a set-point's transient (not within {CHANGE_WINDOW_S} s after a change, or longer than its ramp + \
+        "wrong: diagnoses naming neither the step's class nor the one before (halfway: other than 0 and 1); long/chg: changing episodes longer than \
+         a set-point's transient (not within its ramp + {CHANGE_WINDOW_S} s after a change, or longer than its ramp + \
          {TRANSIENT_MARGIN_S} s) / all after start-up\nrows: {}",
         b.out.join("bench.csv").display()
     );
@@ -1024,7 +1046,8 @@ mod tests {
             (305.0, 320.0), // after the step, within 20 s: its transient
             (305.0, 330.0), // 25 s > 0 + 20: long
             (610.0, 645.0), // 35 s ≤ 20 + 20: the ramp's transient
-            (640.0, 650.0), // 40 s after the change: long
+            (640.0, 650.0), // 40 s after the change, within its ramp + 30 s: its transient
+            (660.0, 665.0), // 60 s after the change, past its ramp + 30 s: long
             (100.0, 101.0), // no change before: long
         ];
         assert_eq!(long_changing(&sut, &changes), 3);

@@ -15,8 +15,8 @@
 //! plan as a real motor plus its board-sim.
 
 pub mod bench_diagnosis;
-pub mod bench_motors;
 pub mod bench_latency;
+pub mod bench_motors;
 pub mod demo;
 pub mod floor;
 pub mod plots;

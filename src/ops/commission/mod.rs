@@ -52,6 +52,9 @@ pub struct CommissionOptions {
     pub lossless: bool,
     /// Overwrite an existing profile (the old one is kept beside it).
     pub force: bool,
+    /// The motor starts cold: it stood still for hours at `[motor]
+    /// ambient_c` (the winding's start temperature is then given, not fitted).
+    pub cold: bool,
     /// board-sim's motor, scenario and seed (without `--port`).
     pub sim: SimBoard,
 }
@@ -107,7 +110,10 @@ pub fn plan(o: &CommissionOptions) -> anyhow::Result<Plan> {
         );
     }
     let model = profile::model_path(&profile);
-    let given = profile::given(&file)?;
+    let mut given = profile::given(&file)?;
+    if o.cold {
+        given.start_c = Some(given.ambient_c);
+    }
     let work = state_dir.join("commission");
     std::fs::create_dir_all(&work)
         .with_context(|| format!("cannot make the run's folder {}", work.display()))?;
@@ -119,7 +125,9 @@ pub fn plan(o: &CommissionOptions) -> anyhow::Result<Plan> {
             );
             Source::Port(p.clone())
         }
-        None => Source::Sim(SimBoard { fast: true, duration_s: Some(o.duration_s), ..o.sim.clone() }),
+        None => {
+            Source::Sim(SimBoard { fast: true, duration_s: Some(o.duration_s), ..o.sim.clone() })
+        }
     };
     let sim = matches!(source, Source::Sim(_));
     let mut run = RunOptions::resolve(
@@ -142,9 +150,8 @@ pub fn plan(o: &CommissionOptions) -> anyhow::Result<Plan> {
 /// is an error saying how far it got.
 pub fn record(p: &Plan) -> anyhow::Result<Vec<estimator::Observation>> {
     let opts = &p.run;
-    let outcome = run(opts, |node| {
-        CommissionWatch::open(node, &opts.instance, p.frames, p.given.period_s)
-    })?;
+    let outcome =
+        run(opts, |node| CommissionWatch::open(node, &opts.instance, p.frames, p.given.period_s))?;
     let w = outcome.watch;
     if w.observations.len() < w.needed {
         anyhow::bail!(

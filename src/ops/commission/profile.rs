@@ -19,8 +19,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use classifier::{ClassifierConfig, FaultSignature, HealthyModel};
-use estimator::{Given, Identified};
 use estimator::{EstimatorConfig, MotorEstimator, MotorSettings, Settings};
+use estimator::{Given, Identified};
 use runtime::ConfigFile;
 use toml::Value;
 
@@ -63,6 +63,14 @@ pub struct Spread {
     /// Estimates behind them.
     pub samples: u64,
 }
+
+/// `[classifier] unknown_probability` of a commissioned profile (the
+/// default's 0.999 is for trained classes, whose spread is their own).
+const COMMISSIONED_UNKNOWN_P: f64 = 0.95;
+
+/// K, the ambient temperature's wander over days that the healthy class
+/// allows for (a 20-minute run sees little of it).
+const AMBIENT_WANDER_K: f64 = 1.0;
 
 /// Seconds of a replay not counted in the healthy spread: the estimate's
 /// convergence from P0 at the start.
@@ -186,7 +194,9 @@ pub fn commissioned_settings(
 /// through the estimator as the profile sets it up (the same
 /// [`MotorEstimator`] the estimator process runs, from the identified
 /// starting temperature), over the estimates after the first
-/// [`SPREAD_SKIP_S`] that the estimator updated outside a change.
+/// [`SPREAD_SKIP_S`] that the estimator updated outside a change; its
+/// variance widened by [`AMBIENT_WANDER_K`] of ambient and by the
+/// identification's own sd.
 pub fn healthy_spread(
     obs: &[estimator::Observation],
     id: &Identified,
@@ -203,7 +213,10 @@ pub fn healthy_spread(
         let e = est.step(*o);
         let m = e.motor;
         let x = [m.delta_r_ohm, m.delta_i_a];
-        if k < skip || e.updated == 0 || m.since_change < holdoff || !x.iter().all(|v| v.is_finite())
+        if k < skip
+            || e.updated == 0
+            || m.since_change < holdoff
+            || !x.iter().all(|v| v.is_finite())
         {
             continue;
         }
@@ -224,6 +237,13 @@ pub fn healthy_spread(
             covariance[i][j] = sq[i][j] / nf - mean[i] * mean[j];
         }
     }
+    // What a run of minutes cannot show: the ambient's wander (the model
+    // takes ambient_c as fixed; 1 K moves the coil's R by R₂₀·α), and the
+    // identification's own uncertainty of R₂₀ and of the healthy current.
+    let r20 = id.r20_ohm.value;
+    covariance[0][0] +=
+        (r20 * estimator::COPPER_ALPHA_PER_K * AMBIENT_WANDER_K).powi(2) + id.r20_ohm.sd.powi(2);
+    covariance[1][1] += id.healthy_sd[0].powi(2);
     Ok(Spread { mean, covariance, samples: n })
 }
 
@@ -301,6 +321,10 @@ fn profile_table(
     est.insert("load_change_threshold".into(), f(det.threshold));
     root.insert("estimator".into(), Value::Table(est));
     let mut cls = table(&mut root, "classifier")?;
+    // A departure between two signatures must be unknown, not the nearer
+    // class while its young estimate is still wide: the χ² bound at 0.95
+    // (r² 5.99 on two features), unless the layers say otherwise.
+    cls.entry("unknown_probability").or_insert(f(COMMISSIONED_UNKNOWN_P));
     let model = p.model.to_str().context("the model file's path is not UTF-8")?;
     cls.insert("model".into(), Value::String(model.to_owned()));
     let list: Vec<Value> = faults
@@ -315,7 +339,7 @@ fn profile_table(
 /// `text` with a comment after each identified key of `[motor]` and
 /// `[estimator]`: its standard deviation and where it came from.
 fn annotate(text: &str, id: &Identified) -> String {
-    let notes: [(&str, String); 15] = [
+    let notes: [(&str, String); 16] = [
         ("coil_r20_ohm", format!("Ω ± {:.2e}, identified", id.r20_ohm.sd)),
         ("ke_nominal_v_per_rpm", format!("V/rpm ± {:.2e}, identified", id.ke_v_per_rpm.sd)),
         (
@@ -325,7 +349,10 @@ fn annotate(text: &str, id: &Identified) -> String {
         ("thermal_tau_s", format!("s ± {:.2e}, identified", id.thermal_tau_s.sd)),
         ("healthy_current_a", format!("A ± {:.2e}, identified", id.healthy_sd[0])),
         ("healthy_current_a_per_krpm", format!("A/krpm ± {:.2e}, identified", id.healthy_sd[1])),
-        ("healthy_current_a_s_per_krpm", format!("A·s/krpm ± {:.2e}, identified", id.healthy_sd[2])),
+        (
+            "healthy_current_a_s_per_krpm",
+            format!("A·s/krpm ± {:.2e}, identified", id.healthy_sd[2]),
+        ),
         ("gate_rpm_step", "rpm per frame, 1.5 × the largest step seen".into()),
         ("gate_pwm_step", "duty per frame, 1.5 × the largest step seen".into()),
         ("gate_ib_step", "A per frame, 1.5 × the largest step seen".into()),
@@ -333,6 +360,7 @@ fn annotate(text: &str, id: &Identified) -> String {
         ("change_threshold", "σ, the default false-alarm rate at this drift".into()),
         ("change_baseline_frames", "frames, long enough for the smallest fault's step".into()),
         ("load_memory_frames", "frames, 1.5 × the baselines' time constant".into()),
+        ("unknown_probability", "between two signatures: unknown".into()),
         ("load_change_threshold", "σ, the default false-alarm rate at this drift".into()),
     ];
     let mut out = String::with_capacity(text.len() + 1024);
@@ -387,8 +415,9 @@ pub fn write(
     );
     if p.profile.exists() {
         let backup = backup_of(&p.profile);
-        std::fs::rename(&p.profile, &backup)
-            .with_context(|| format!("cannot keep {} as {}", p.profile.display(), backup.display()))?;
+        std::fs::rename(&p.profile, &backup).with_context(|| {
+            format!("cannot keep {} as {}", p.profile.display(), backup.display())
+        })?;
     }
     write_file(&p.model, &healthy.to_toml())?;
     write_file(&p.profile, &text)?;
@@ -447,6 +476,7 @@ pub fn what(m: &estimator::Missing) -> &'static str {
         M::NoHeating { .. } => "the thermal constants (no heating)",
         M::NoExcitation { .. } => "R apart from K_E (too little excitation)",
         M::StartTemperature { .. } => "R₂₀ (the start temperature)",
+        M::StartMismatch { .. } => "R₂₀ (the run did not start cold)",
         M::OneSpeed { .. } => "the healthy current's speed dependence (one speed)",
     }
 }
@@ -469,7 +499,8 @@ pub fn summary(id: &Identified, given: &Given) -> String {
         ("R_th (winding to ambient)", &id.thermal_resistance_k_per_w, "K/W"),
         ("τ (thermal)", &id.thermal_tau_s, "s"),
     ] {
-        let _ = writeln!(s, "  {name:<26} {:>12.6} {unit} ± {:.2e} ({:.2} %)", e.value, e.sd, rel(e));
+        let _ =
+            writeln!(s, "  {name:<26} {:>12.6} {unit} ± {:.2e} ({:.2} %)", e.value, e.sd, rel(e));
     }
     let h = &id.healthy;
     let _ = writeln!(
