@@ -103,7 +103,12 @@ fn family(dir: &Path, stem: &str, ext: &str) -> Vec<(String, String)> {
 /// can see half done: the last, unfinished line of the newest file is
 /// skipped instead of failing (once the writers have stopped, pass false).
 fn csv_rows_of(dir: &Path, stem: &str, live: bool) -> Vec<Vec<String>> {
-    let files = family(dir, stem, "csv");
+    let mut files = family(dir, stem, "csv");
+    // a file the writer has just opened, its header not yet written whole:
+    // nothing in it yet
+    if live && files.last().is_some_and(|(_, text)| !text.contains('\n')) {
+        files.pop();
+    }
     if files.is_empty() {
         return Vec::new();
     }
@@ -138,8 +143,9 @@ fn csv_rows(dir: &Path, stem: &str) -> Vec<Vec<String>> {
 /// `heartbeats`: also the stale rows made without an estimate (sample_ns 0).
 fn rows_of(dir: &Path, heartbeats: bool) -> Vec<Row> {
     let header = family(dir, "diagnosis", "csv")
-        .last()
-        .map(|(_, text)| text.lines().next().unwrap_or_default().to_owned())
+        .iter()
+        .rev()
+        .find_map(|(_, text)| text.split_once('\n').map(|(h, _)| h.to_owned()))
         .unwrap_or_default();
     let col = |name: &str| header.split(',').position(|h| h == name);
     let (Some(state), Some(sample)) = (col("state"), col("sample_ns")) else {
