@@ -152,13 +152,27 @@ fn one_run(
     std::fs::create_dir_all(dir)?;
     let scenario = dir.join("scenario.toml");
     std::fs::write(&scenario, scenario_text)?;
+    let sim = SimBoard {
+        scenario: Some(scenario.display().to_string()),
+        seed: Some(seed),
+        ..SimBoard::default()
+    };
+    fast_run(dir, sim, config, instance, false)
+}
+
+/// One run of the lab's diagnosis benchmarks: board-sim with `sim` in fast
+/// mode (lossless), `dir` its state directory, `config` handed to every
+/// process, no screen, not supervised, no plots; `files`: `timeline.csv`
+/// and `summary.txt` written too.
+pub(super) fn fast_run(
+    dir: &Path,
+    sim: SimBoard,
+    config: &Path,
+    instance: &str,
+    files: bool,
+) -> anyhow::Result<Demo> {
     let opts = RunOptions {
-        source: Source::Sim(SimBoard {
-            scenario: Some(scenario.display().to_string()),
-            seed: Some(seed),
-            fast: true,
-            ..SimBoard::default()
-        }),
+        source: Source::Sim(SimBoard { fast: true, ..sim }),
         instance: instance.to_owned(),
         state_dir: std::path::absolute(dir)?,
         config: Some(config.to_owned()),
@@ -171,7 +185,7 @@ fn one_run(
         supervise: false,
         diagnose: true,
     };
-    demo(&DemoOptions { run: opts, plots: false, files: false })
+    demo(&DemoOptions { run: opts, plots: false, files })
 }
 
 fn segment_of(segs: &[Segment], class: u32, previous: i32) -> Option<&Segment> {

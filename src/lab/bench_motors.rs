@@ -71,13 +71,13 @@ use std::path::{Path, PathBuf};
 
 use acquisition::sim::scenario::FaultStep;
 use acquisition::sim::{Profile, Scenario};
-use runtime::args::Screen;
 use shared::DiagnosisState;
 
-use super::demo::{Demo, DemoOptions, demo};
+use super::bench_diagnosis::fast_run;
+use super::demo::Demo;
 use super::timeline::Segment;
 use crate::ops::commission::{CommissionOptions, DEFAULT_DURATION_S, commission};
-use crate::orchestra::run::{RunOptions, SimBoard, Source};
+use crate::orchestra::run::SimBoard;
 
 /// A `changing` episode that starts later than this after a set-point
 /// change is not that change's transient (s of motor time).
@@ -451,27 +451,13 @@ fn one_run(
     std::fs::create_dir_all(dir)?;
     let path = dir.join("scenario.toml");
     std::fs::write(&path, scenario_text(scenario))?;
-    let opts = RunOptions {
-        source: Source::Sim(SimBoard {
-            scenario: Some(path.display().to_string()),
-            seed: Some(seed),
-            motor: Some(motor.to_owned()),
-            fast: true,
-            ..SimBoard::default()
-        }),
-        instance,
-        state_dir: std::path::absolute(dir)?,
-        config: Some(profile.to_owned()),
-        storage: runtime::StorageConfig::default(),
-        screen: Screen::Off,
-        duration: None,
-        log: None,
-        period_ms: shared::protocol::DEFAULT_PERIOD_MS,
-        lossless: true,
-        supervise: false,
-        diagnose: true,
+    let sim = SimBoard {
+        scenario: Some(path.display().to_string()),
+        seed: Some(seed),
+        motor: Some(motor.to_owned()),
+        ..SimBoard::default()
     };
-    demo(&DemoOptions { run: opts, plots: false, files: timeline })
+    fast_run(dir, sim, profile, &instance, timeline)
 }
 
 fn column(headers: &csv::StringRecord, name: &str, file: &Path) -> anyhow::Result<usize> {
