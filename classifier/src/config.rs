@@ -76,8 +76,8 @@ pub struct ClassifierConfig {
     pub model: String,
     /// posterior a class must reach to be named, in (0, 1].
     pub credible_posterior: f64,
-    /// ms after a detected change past which "no class credible" means
-    /// unknown.
+    /// ms after a detected change past which "no class credible" or "far
+    /// from every class" means unknown (before it: changing).
     pub settle_ms: u64,
     /// p in (0, 1] of the χ² quantile bounding r² (squared Mahalanobis
     /// distance to the nearest class); past it: unknown; 1 never says

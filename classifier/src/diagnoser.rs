@@ -10,12 +10,15 @@
 //!   commissioned model, the mean speed) are not yet known
 //!   ([`why::NOT_YET`]), or if no class's posterior reaches
 //!   `[classifier] credible_posterior` while the estimate is young (less
-//!   than `settle_ms` since the last change, [`why::SETTLING`]);
+//!   than `settle_ms` since the last change, [`why::SETTLING`]); for a
+//!   commissioned model, the posterior against the points halfway between
+//!   its classes too ([`Model::credibility`]);
 //! - `unknown` if a commissioned model never saw the motor at this mean
-//!   speed ([`Model::speed_range`], [`why::SPEED`]), if even the nearest
-//!   class is farther than the χ² bound ([`why::FAR`]), or if the estimate
-//!   has settled and still no class is credible (it lies between classes:
-//!   a fault the model does not know, [`why::BETWEEN`]);
+//!   speed ([`Model::speed_range`], [`why::SPEED`]), or once the estimate
+//!   has settled (`settle_ms` after the last change; `changing`,
+//!   [`why::SETTLING`], before) if even the nearest class is farther than
+//!   the χ² bound ([`why::FAR`]) or still no class is credible (it lies
+//!   between classes: a fault the model does not know, [`why::BETWEEN`]);
 //! - else the most probable class ([`why::NONE`]).
 //!
 //! [`Diagnosis::why`] says which; every diagnosis carries the estimate's
@@ -150,11 +153,16 @@ impl Diagnoser {
             }
         }
         let instant = c.instant_class(self.bound);
-        if instant == CLASS_UNKNOWN {
+        let young = e.motor.since_change < self.settle_estimates;
+        if instant == CLASS_UNKNOWN && young {
+            // a fresh estimate carries the transient that set it off (a
+            // set-point step's acceleration in Δī) beyond its P̂
+            (CLASS_NONE, why::SETTLING)
+        } else if instant == CLASS_UNKNOWN {
             (CLASS_UNKNOWN, why::FAR)
-        } else if c.posteriors[instant as usize] >= self.credible {
+        } else if self.model.credibility(c, x, x_var) >= self.credible {
             (instant, why::NONE)
-        } else if e.motor.since_change >= self.settle_estimates {
+        } else if !young {
             (CLASS_UNKNOWN, why::BETWEEN)
         } else {
             (CLASS_NONE, why::SETTLING)
@@ -548,6 +556,9 @@ mod tests {
             why_of(departure(3, half, 360.0, 500)),
             (CLASS_UNKNOWN, why::BETWEEN, "between classes")
         );
+        // far from every class: young (the transient that set the change
+        // off may still be in it), then settled
+        assert_eq!(why_of(departure(4, 5.0, 360.0, 10)).1, why::SETTLING);
         assert_eq!(
             why_of(departure(4, 5.0, 360.0, 500)),
             (CLASS_UNKNOWN, why::FAR, "far from every class")

@@ -224,8 +224,20 @@ pub struct Model {
     class_names: Vec<String>,
     samples: Vec<Option<u64>>,
     healthy: Option<HealthyModel>,
+    /// A commissioned model's points halfway between two of its classes
+    /// ([`Model::between_points`]); empty for any other model.
+    between: Vec<[f64; 2]>,
     inner: Inner,
 }
+
+/// The prior of a point halfway between two classes of a commissioned
+/// model, relative to a class's ([`Model::credibility`]): a fault of a size
+/// between two signatures is taken to be a hundred times less likely than
+/// one of the signatures. Small enough that an estimate within its class's
+/// spread is not taken for one halfway (a healthy motor at a speed its
+/// commissioning did not visit reads up to ~3 σ from its mean), large
+/// enough that one nearer to halfway than to a class is not named.
+const BETWEEN_PRIOR_RATIO: f64 = 0.1;
 
 /// One `[[class]]` of a model file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -618,6 +630,7 @@ impl Model {
         let mut model = Self::from_entries(name, &healthy.features, &entries)?;
         model.description = healthy.description.clone();
         model.healthy = Some(healthy.clone());
+        model.between = model.halfway_points();
         Ok(model)
     }
 
@@ -701,6 +714,7 @@ impl Model {
                 .collect(),
             samples: entries.iter().map(|c| c.samples).collect(),
             healthy: None,
+            between: Vec::new(),
             inner,
         })
     }
@@ -778,6 +792,99 @@ impl Model {
             Inner::D1(b) => b.classify_with(&[x[0]], &[x_var[0]]),
             Inner::D2(b) => b.classify_with(x, x_var),
         }
+    }
+
+    /// The points halfway between two classes that no third class is
+    /// nearer to than those two (in the healthy spread's metric, which every
+    /// class of a commissioned model shares): halfway between fault free
+    /// and each first signature, between the two resistances, between the
+    /// two loads, and between a resistance and a load. Not halfway between
+    /// fault free and the larger resistance: the smaller one is there.
+    fn halfway_points(&self) -> Vec<[f64; 2]> {
+        let n = self.n_classes();
+        let d = self.dim();
+        let r2 = |a: &[f64; 2], b: &[f64; 2]| {
+            let mut delta = [0.0; 2];
+            for k in 0..d {
+                delta[k] = a[k] - b[k];
+            }
+            self.metric2(&delta)
+        };
+        let mut out = Vec::new();
+        for j in 0..n {
+            for k in j + 1..n {
+                let (mj, mk) = (self.class(j).mean, self.class(k).mean);
+                let m = [0.5 * (mj[0] + mk[0]), 0.5 * (mj[1] + mk[1])];
+                let own = r2(&m, &mj);
+                let nearer = (0..n)
+                    .filter(|&l| l != j && l != k)
+                    .any(|l| r2(&m, &self.class(l).mean) < 0.99 * own);
+                if !nearer {
+                    out.push(m);
+                }
+            }
+        }
+        out
+    }
+
+    /// (Δx)ᵀ Σ₀⁻¹ Δx in class 0's covariance (the first `dim` entries).
+    fn metric2(&self, dx: &[f64; 2]) -> f64 {
+        let c = self.class(0).covariance;
+        if self.dim() == 1 {
+            return dx[0] * dx[0] / c[0][0];
+        }
+        let det = c[0][0] * c[1][1] - c[0][1] * c[1][0];
+        (c[1][1] * dx[0] * dx[0] - 2.0 * c[0][1] * dx[0] * dx[1] + c[0][0] * dx[1] * dx[1]) / det
+    }
+
+    /// The points halfway between classes that a commissioned model weighs
+    /// as hypotheses of their own (see [`Model::credibility`]); empty for a
+    /// trained or the paper's model.
+    pub fn between_points(&self) -> &[[f64; 2]] {
+        &self.between
+    }
+
+    /// The posterior of `c`'s MAP class when the points halfway between
+    /// classes ([`Model::between_points`]) are hypotheses too, each with
+    /// [`BETWEEN_PRIOR_RATIO`] of a class's prior and class 0's spread: the predictive density
+    /// N(x; m, Σ₀ + diag(x_var)) as for a class (eq. 22). A fault between
+    /// two signatures (one the model does not know) then does not take the
+    /// nearer class's name, however uncertain the estimate, and a real
+    /// class needs the estimate to be nearer to it than to its halfway
+    /// points. Without halfway points, `c`'s own posterior. On the stack.
+    pub fn credibility(&self, c: &Classification, x: &[f64; 2], x_var: &[f64; 2]) -> f64 {
+        let map = c.map_class;
+        let own = c.posteriors[map];
+        if self.between.is_empty() || !c.log_evidence.is_finite() {
+            return own;
+        }
+        let d = self.dim();
+        let s = self.class(0).covariance;
+        let prior = self.class(0).prior;
+        // Σ₀ + diag(x_var), its determinant and the quadratic form
+        let (a, b, dd) = (s[0][0] + x_var[0].max(0.0), s[0][1], s[1][1] + x_var[1].max(0.0));
+        let det = if d == 1 { a } else { a * dd - b * b };
+        if !(det > 0.0 && det.is_finite()) {
+            return own;
+        }
+        let q = |m: &[f64; 2]| -> f64 {
+            let (u, v) = (x[0] - m[0], x[1] - m[1]);
+            if d == 1 { u * u / a } else { (dd * u * u - 2.0 * b * u * v + a * v * v) / det }
+        };
+        let log_norm = -(d as f64) / 2.0 * (2.0 * std::f64::consts::PI).ln() - 0.5 * det.ln()
+            + (prior * BETWEEN_PRIOR_RATIO).ln();
+        // ln Σ over classes and halfway points of p(x|·)P(·), by log-sum-exp
+        // from the classes' own evidence
+        let g_map = c.discriminants[map];
+        let mut g_max = c.log_evidence.max(g_map);
+        for m in &self.between {
+            g_max = g_max.max(-0.5 * q(m) + log_norm);
+        }
+        let mut sum = (c.log_evidence - g_max).exp();
+        for m in &self.between {
+            sum += (-0.5 * q(m) + log_norm - g_max).exp();
+        }
+        (g_map - (g_max + sum.ln())).exp()
     }
 
     /// The model's features of `e` and their variances.
@@ -1113,5 +1220,47 @@ covariance = [[1e-3, 1e-6], [1e-6, 1e-9]]
         assert_eq!(sut.classify(2.0, 0.0399).map_class, 1);
         assert_eq!(sut.classify(2.0, 0.0301).map_class, 0);
         assert!((sut.class(1).prior - 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_commissioned_model_weighs_the_points_halfway_between_its_classes() {
+        let faults = [("r1", 0.096, 0.0), ("r2", 0.192, 0.0), ("l1", 0.0, 0.5), ("l2", 0.0, 1.0)]
+            .map(|(name, r, i)| FaultSignature {
+                name: name.to_owned(),
+                delta_r_ohm: (r != 0.0).then_some(r),
+                delta_i_a: (i != 0.0).then_some(i),
+            });
+        let h = healthy();
+        let sut = Model::commissioned(&h, &faults).unwrap();
+        let (r0, i0) = (h.mean[0], h.mean[1]);
+        let has = |r: f64, i: f64| {
+            sut.between_points()
+                .iter()
+                .any(|m| (m[0] - r).abs() < 1e-12 && (m[1] - i).abs() < 1e-12)
+        };
+        // between neighbours along a signature, and between a resistance
+        // and a load; not across a class (0 and r2 have r1 between them)
+        assert!(has(r0 + 0.048, i0) && has(r0 + 0.144, i0), "{:?}", sut.between_points());
+        assert!(has(r0, i0 + 0.25) && has(r0, i0 + 0.75), "{:?}", sut.between_points());
+        assert!(!has(r0 + 0.096, i0) && !has(r0, i0 + 0.5), "{:?}", sut.between_points());
+        let credibility = |r: f64, i: f64, var: f64| {
+            let (x, v) = ([r0 + r, i0 + i], [var, var]);
+            let c = sut.classify_values(&x, &v);
+            (c.map_class, c.posteriors[c.map_class], sut.credibility(&c, &x, &v))
+        };
+        // halfway between r1 and r2: r2's own posterior is high, the
+        // credibility against halfway is not
+        let (class, own, cred) = credibility(0.150, 0.0, 1e-5);
+        assert_eq!(class, 2);
+        assert!(own > 0.95 && cred < 0.5, "posterior {own}, credibility {cred}");
+        // on r2: credible either way
+        let (class, own, cred) = credibility(0.192, 0.0, 1e-5);
+        assert_eq!(class, 2);
+        assert!(own > 0.999 && cred > 0.99, "posterior {own}, credibility {cred}");
+        // a trained model has no halfway points: its own posterior
+        let paper = Model::paper();
+        assert!(paper.between_points().is_empty());
+        let c = paper.classify(2.3264, 0.0);
+        assert_eq!(paper.credibility(&c, &[2.3264, 0.0], &[0.0; 2]), c.posteriors[c.map_class]);
     }
 }

@@ -1,7 +1,8 @@
 //! The motor's process model (SPEC §3) around an [`Rls<2>`]: frames in,
 //! [`Estimate`]s out, with the frame-level counters.
 //!
-//! Two channels, each an RLS with a [`ChangeDetector`] on its innovations:
+//! Two channels, each an RLS with a [`ChangeDetector`] on its innovations,
+//! and a third for the size of a resistance fault:
 //!
 //! - **electrical**: v̄ = R·ī + K_E·ω (paper eq. 1–4), with v̄ = pwm·V_supply,
 //!   ī = i_b / pwm and ω in rpm. With the thermal model (the default) R is
@@ -22,10 +23,32 @@
 //!   the speed and acceleration of [`OperatingPoint`]) gives Δī, which a
 //!   change of speed or a ramp does not move: its innovations are the ones
 //!   the load channel's detector tests.
+//! - **swing**: ΔR from the PWM's swing of the current alone. Between two
+//!   consecutive frames taken, with y' = y − K_E,nominal·ω,
+//!   Δy' = ΔR·Δī (an RLS on φ = Δī, with the electrical channel's λ), so
+//!   whatever is the same in both frames drops out: the supply's wander,
+//!   the winding temperature's error, a speed reading's bias at this
+//!   operating point. The electrical channel's θ̂ slides along its
+//!   collinear direction (ΔR̂·ī = −ΔK̂_E·ω) as the operating point and the
+//!   supply move (on board-sim's healthy fan over an hour of set-point
+//!   steps: K̂_E ±0.7 %, R̂ −0.073…+0.061 Ω off the truth); the swing's
+//!   ΔR̂ stayed within −0.024…+0.010 Ω there. It is `delta_r_ohm` of every estimate (with the thermal
+//!   model; NaN without), its sd from its innovations' spread. A gap in the
+//!   frames taken (a frame held out, not driven, or lost) starts the
+//!   differences over.
 //!
-//! When a channel's detector fires, that channel's P is reset to P0 and
-//! its estimate re-converges from the frames after the change (in about a
-//! second), then goes on with the long memory (λ) and the paper's precision.
+//! When a channel's detector fires, its estimate re-converges from the
+//! frames after the change (in about a second), then goes on with the long
+//! memory (λ) and the paper's precision. The load and the swing channels'
+//! P are reset to P0. The electrical channel's gets P0's uncertainty on R
+//! added, and on K_E only a part in a hundred of K̂_E ([`Rls::reopen`]):
+//! the faults it is there for (a resistance, a load) do not change the
+//! back-EMF constant, and at one steady speed ī and ω are both nearly
+//! constant, so a whole reset would share the step between R̂ and K̂_E by
+//! P0 (far wider on K_E·ω than on R·ī) and leave the split to the next
+//! change of speed. The part in a hundred lets K̂_E take up what differs
+//! between operating points instead of R̂. A command's reset
+//! ([`MotorEstimator::reset_covariance`]) is still the whole P0.
 //!
 //! A [`MotorEstimator`] is made from [`Settings`]: [`MotorSettings`] (the
 //! `[motor]` table), [`ModelSettings`] and [`RlsSettings`] (keys of
@@ -38,13 +61,20 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use shared::{Estimate, EstimatorCounters, Frame, gate};
 
-use crate::change::{ChangeDetector, DetectorSettings, check_threshold};
+use crate::change::{ChangeDetector, DetectorSettings, Innovations, check_threshold};
 use crate::checkpoint::Checkpoint;
 use crate::gate::{Gate, GateSettings, Verdict};
 use crate::observation::Observation;
 use crate::operating::OperatingPoint;
 use crate::rls::{Outcome, Rls, RlsSettings, RlsSettingsError, RlsStateError, UpdateReport};
 use crate::thermal::{ThermalModel, ThermalSettings};
+
+/// The relative standard deviation of K_E that a detected change reopens
+/// (see the module docs): the K_E that fits one operating point differs
+/// from another's without any fault (on board-sim's fan, K̂_E moved by
+/// ±0.7 % over an hour of set-point steps), and the supply's wander scales
+/// it by ±0.3 %.
+const REOPEN_KE_REL: f64 = 0.01;
 
 /// Usable frames over which the winding's starting temperature is taken as
 /// the steady state of their mean ī² (the motor is assumed to have been
@@ -292,6 +322,12 @@ pub struct MotorEstimator {
     load: Rls<1>,
     /// Δī: the RLS of ī − ī_healthy(ω, dω/dt), with the load's memory.
     excess: Rls<1>,
+    /// ΔR from the swing: the RLS of Δy' on Δī between consecutive frames
+    /// taken (module docs), with its innovations' spread.
+    swing: Rls<1>,
+    swing_noise: Innovations,
+    /// (seq, ī, y') of the last frame taken, while consecutive frames are.
+    swing_prev: Option<(u64, f64, f64)>,
     operating: OperatingPoint,
     settings: Settings,
     thermal: Option<ThermalModel>,
@@ -320,6 +356,13 @@ impl MotorEstimator {
             rls: Rls::new(settings.rls)?,
             load: Rls::new(load)?,
             excess: Rls::new(load)?,
+            swing: Rls::new(RlsSettings::<1> {
+                forgetting_factor: settings.rls.forgetting_factor,
+                p0_diag: Vector1::new(settings.rls.p0_diag[0]),
+                ..RlsSettings::unguarded()
+            })?,
+            swing_noise: Innovations::new(model.change.baseline_frames, model.change.spread_frames),
+            swing_prev: None,
             operating: OperatingPoint::new(model.load_memory_frames, settings.period.as_secs_f64()),
             thermal: motor.thermal_model.then(|| ThermalModel::new(motor.thermal)),
             thermal_start: ThermalStart::Starting { i2_sum: 0.0, n: 0 },
@@ -341,6 +384,39 @@ impl MotorEstimator {
 
     /// R_coil(T̂): the coil's resistance at the winding's temperature (0
     /// without the thermal model, when θ₁ is the whole R).
+    /// What a detected load change does to the estimates, on demand: the
+    /// load channels start over from P0, and the electrical estimate's R
+    /// too (so that it does not mix the two loads: the frames' small biases
+    /// differ between them; K_E as `reopen_electrical` says). θ̂ stays. The
+    /// change detectors are not told. `fdi commission` restarts a replay
+    /// of the healthy run this way, for the spread of a fresh estimate.
+    pub fn restart(&mut self) {
+        self.load.reset_covariance();
+        self.excess.reset_covariance();
+        self.reopen_electrical();
+    }
+
+    /// A detected change's reset of the electrical channel: P0's
+    /// uncertainty on R (ΔR) added, and on K_E a standard deviation of
+    /// `REOPEN_KE_REL` of K̂_E (module docs). P is the covariance over the
+    /// innovations' variance σ² (Cov θ̂ = σ²P), so that one is added as
+    /// (rel·K̂_E)²/σ²; until σ² is known, P0's.
+    fn reopen_electrical(&mut self) {
+        let p0 = self.rls.p0_diag();
+        let ke = self.rls.theta()[1];
+        let ke =
+            if ke.is_finite() && ke > 0.0 { ke } else { self.settings.motor.ke_nominal_v_per_rpm };
+        let sigma2 = known_variance(self.electrical_change.innovations());
+        // (never more than P0's: innovations near 0 would make it endless)
+        let add_ke = if sigma2.is_finite() && sigma2 > 0.0 {
+            ((REOPEN_KE_REL * ke).powi(2) / sigma2).min(p0[1])
+        } else {
+            p0[1]
+        };
+        self.rls.reopen(&Vector2::new(p0[0], add_ke));
+        self.swing.reset_covariance();
+    }
+
     fn coil_hot(&self) -> f64 {
         self.thermal.as_ref().map_or(0.0, |t| t.coil_r20_ohm() * t.factor())
     }
@@ -398,6 +474,7 @@ impl MotorEstimator {
         if obs.pwm.is_nan() || obs.pwm < self.settings.model.pwm_min || obs.pwm <= 0.0 {
             self.counters.skipped_low_pwm += 1;
             estimate.excitation = self.rls.excitation();
+            self.swing_prev = None;
             // not driven: no current, the winding cools
             if self.thermal_start == ThermalStart::Done {
                 self.step_thermal(0.0, periods);
@@ -438,6 +515,7 @@ impl MotorEstimator {
                 _ => self.counters.gated_innovation += 1,
             }
             estimate.gate = reason;
+            self.swing_prev = None;
             estimate.prediction_error_v = e;
             estimate.excitation = self.rls.excitation();
             // the winding heats on with the current of the last frame taken
@@ -449,7 +527,7 @@ impl MotorEstimator {
         if verdict == Verdict::Change(gate::INNOVATION) {
             // frames beyond the gate for run_frames in a row: the motor
             // changed; the estimate starts over from this frame on
-            self.rls.reset_covariance();
+            self.reopen_electrical();
             self.electrical_change.declare_change();
             self.counters.changes_detected += 1;
         }
@@ -461,9 +539,27 @@ impl MotorEstimator {
             tracing::warn!(seq = obs.seq, "frame with a non-finite value not used");
         } else {
             self.test_and_learn(obs, ibar, &report);
+            self.step_swing(obs.seq, ibar, y - self.settings.motor.ke_nominal_v_per_rpm * obs.rpm);
             self.step_thermal(ibar, periods);
         }
         true
+    }
+
+    /// The swing channel on a frame taken: y' = v̄ − R_coil(T̂)·ī −
+    /// K_E,nominal·ω, and between consecutive frames Δy' = ΔR·Δī (module
+    /// docs). A gap in the frames taken starts the differences over.
+    fn step_swing(&mut self, seq: u64, ibar: f64, y: f64) {
+        let prev = self.swing_prev.replace((seq, ibar, y));
+        let Some((p_seq, p_ibar, p_y)) = prev else { return };
+        if p_seq.checked_add(1) != Some(seq) {
+            return;
+        }
+        let (di, dy) = (ibar - p_ibar, y - p_y);
+        let r = self.swing.update(&Vector1::new(di), dy);
+        if r.outcome == Outcome::Updated {
+            // Var e = σ²(1 + φᵀPφ): the noise's σ² from e²/(1 + φᵀPφ)
+            self.swing_noise.learn(r.prediction_error / (1.0 + r.information).sqrt());
+        }
     }
 
     /// The change tests of a frame taken (`report`: its electrical update),
@@ -480,7 +576,7 @@ impl MotorEstimator {
             let swing = (ibar - self.load.theta()[0]) / i_sd;
             let change = &mut self.electrical_change;
             if change.observe(report.prediction_error, report.information, swing).alarm {
-                self.rls.reset_covariance();
+                self.reopen_electrical();
                 self.counters.changes_detected += 1;
             }
         }
@@ -492,12 +588,7 @@ impl MotorEstimator {
         if excess.outcome == Outcome::Updated
             && self.load_change.observe(excess.prediction_error, excess.information, 1.0).alarm
         {
-            // a new load: the electrical estimate starts over too, so that
-            // it does not mix the two (the frames' small biases differ
-            // between them)
-            self.load.reset_covariance();
-            self.excess.reset_covariance();
-            self.rls.reset_covariance();
+            self.restart();
             self.counters.load_changes_detected += 1;
         }
     }
@@ -539,9 +630,10 @@ impl MotorEstimator {
                 e.motor.r20_norm_ohm = r20 + (e.r_norm_ohm - coil);
                 e.r20_norm_var = e.r_norm_var;
                 e.motor.winding_c = t.winding_c();
-                // against the healthy coil at T̂: what does not heat with it
-                e.motor.delta_r_ohm = e.motor.r20_norm_ohm - r20;
-                e.motor.delta_r_sd = e.r20_norm_var.sqrt();
+                // against the healthy coil at T̂, from the swing (module docs)
+                e.motor.delta_r_ohm = self.swing.theta()[0];
+                e.motor.delta_r_sd =
+                    (known_variance(&self.swing_noise) * self.swing.covariance()[(0, 0)]).sqrt();
             }
             _ => {
                 e.r20_ohm = f64::NAN;
@@ -586,6 +678,7 @@ impl MotorEstimator {
         self.rls.reset_covariance();
         self.load.reset_covariance();
         self.excess.reset_covariance();
+        self.swing.reset_covariance();
         self.counters.covariance_resets = self.rls.counters().covariance_resets;
         self.generation += 1;
     }
@@ -658,6 +751,84 @@ mod tests {
 
     fn no_heating() -> MotorSettings {
         MotorSettings { thermal_model: false, ..MotorSettings::default() }
+    }
+
+    /// Frames of a motor of R₂₀ 2.0 Ω (+`added` Ω in series) and K_E 0.04
+    /// V/rpm at `rpm` and about 0.5 A at every speed (a fan's current
+    /// barely changes between its operating points), whose speed reading is
+    /// off by `bias` rpm there (a quantised reading's mean at one operating
+    /// point); the duty switching by ±0.005 as a PRBS does, 1 mA of noise on
+    /// the bridge current, the supply wandering by ±0.3 %.
+    fn biased_frame(
+        rng: &mut rand_chacha::ChaCha8Rng,
+        k: u64,
+        rpm: f64,
+        bias: f64,
+        added: f64,
+    ) -> Observation {
+        use rand_distr::{Distribution, Normal};
+        let base = (0.04 * rpm + 2.0 * 0.5) / 24.0;
+        let pwm = base + if (k * 7919) % 13 < 6 { -0.005 } else { 0.005 };
+        // the supply wanders by ±0.3 % over two minutes
+        let supply = 24.0 * (1.0 + 0.003 * (std::f64::consts::TAU * k as f64 / 6_000.0).sin());
+        let ibar = (pwm * supply - 0.04 * rpm) / (2.0 + added);
+        let ib = ibar * pwm + Normal::new(0.0, 0.001).unwrap().sample(rng);
+        Observation { seq: k, ib_a: ib, pwm, rpm: rpm + bias }
+    }
+
+    #[test]
+    fn the_swing_sizes_a_resistance_step_that_a_speed_bias_moves_the_electrical_estimate_off() {
+        use rand::SeedableRng;
+        let thermal = ThermalSettings {
+            coil_r20_ohm: 2.0,
+            resistance_k_per_w: 1e-9,
+            ambient_c: 20.0,
+            ..ThermalSettings::default()
+        };
+        let motor =
+            MotorSettings { thermal, ke_nominal_v_per_rpm: 0.04, ..MotorSettings::default() };
+        let model = ModelSettings { gate: GateSettings::OFF, ..ModelSettings::default() };
+        let mut sut =
+            MotorEstimator::new(Settings { model, motor, ..Settings::default() }).unwrap();
+        sut.start_winding_at(20.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut k = 0;
+        let mut run = |sut: &mut MotorEstimator, frames: u64, rpm: f64, bias: f64, added: f64| {
+            let mut e = Estimate::default();
+            for _ in 0..frames {
+                e = sut.step(biased_frame(&mut rng, k, rpm, bias, added));
+                k += 1;
+            }
+            e
+        };
+        // 100 s at 300 rpm read 3 rpm high, then 100 s at 200 rpm read 3 rpm low
+        run(&mut sut, 5_000, 300.0, 3.0, 0.0);
+        let e = run(&mut sut, 5_000, 200.0, -3.0, 0.0);
+        let electrical = e.motor.r_ohm - 2.0;
+        assert!(electrical.abs() > 0.04, "the speed bias moves R̂ by {electrical:+.4} Ω");
+        assert!(e.motor.delta_r_ohm.abs() < 0.01, "healthy ΔR̂ {:+.4} Ω", e.motor.delta_r_ohm);
+        // +0.2 Ω in series: ΔR̂ within 5 % of it, and its sd says how sure
+        let e = run(&mut sut, 3_000, 200.0, -3.0, 0.2);
+        assert!(sut.counters().changes_detected >= 1, "the step is a change");
+        let (dr, sd) = (e.motor.delta_r_ohm, e.motor.delta_r_sd);
+        assert!((dr - 0.2).abs() < 0.01, "ΔR̂ {dr:+.4} Ω for +0.2 Ω");
+        assert!(sd > 0.0 && sd < 0.01 && (dr - 0.2).abs() < 4.0 * sd + 0.002, "ΔR̂ sd {sd}");
+    }
+
+    #[test]
+    fn reopening_adds_to_the_diagonal_and_keeps_the_estimate() {
+        let mut sut =
+            MotorEstimator::new(Settings { motor: no_heating(), ..Settings::default() }).unwrap();
+        for k in 0..2_000 {
+            sut.step(obs(k, if k % 3 == 0 { 0.48 } else { 0.52 }, 0.8 + 0.01 * (k % 7) as f64));
+        }
+        let (theta, p) = (*sut.rls.theta(), *sut.rls.covariance());
+        sut.restart();
+        let q = sut.rls.covariance();
+        assert_eq!(*sut.rls.theta(), theta);
+        assert_eq!(q[(0, 0)], p[(0, 0)] + sut.rls.p0_diag()[0]);
+        assert_eq!(q[(0, 1)], p[(0, 1)], "the cross term stays");
+        assert!(q[(1, 1)] > p[(1, 1)] && q[(1, 1)] <= p[(1, 1)] + sut.rls.p0_diag()[1]);
     }
 
     /// With the gate: frames of R = 2.2 Ω, K_E = 0.04 V/rpm and 0.1 V of

@@ -500,6 +500,28 @@ impl<const N: usize> Rls<N> {
         self.counters.covariance_resets += 1;
     }
 
+    /// Adds `add` to P's diagonal (θ̂ stays): P ← P + diag(add), for a
+    /// change known to move some parameters by up to √add and the others
+    /// little or not at all. Where a whole reset to P0 shares the step among
+    /// parameters by their prior variances, this puts it where the change
+    /// is expected. Counted as a reset; the trace bound holds.
+    pub fn reopen(&mut self, add: &SVector<f64, N>) {
+        for i in 0..N {
+            self.p[(i, i)] += add[i].max(0.0);
+        }
+        let trace = self.p.trace();
+        if trace > self.trace_bound {
+            self.p *= self.trace_bound / trace;
+            self.counters.trace_clamps += 1;
+        }
+        self.counters.covariance_resets += 1;
+    }
+
+    /// P0 (diagonal).
+    pub fn p0_diag(&self) -> SVector<f64, N> {
+        self.p0.diagonal()
+    }
+
     /// θ̂.
     pub fn theta(&self) -> &SVector<f64, N> {
         &self.theta

@@ -20,7 +20,8 @@
 //!    170 + 240·j s (off the duty's 5-minute set-point changes), then the
 //!    *halfway* fault: class 1's truth with ΔR = (ΔR₁ + ΔR₂)/2. Per onset
 //!    and per recovery: the isolation delay (the step until its class is
-//!    reported for good, [`super::timeline::Segment::isolated_s`]) and the
+//!    reported for good, a `changing` within a set-point's own transient
+//!    aside: [`isolation_delay`]) and the
 //!    diagnoses naming a wrong class (neither the step's class nor the one
 //!    before). For the halfway fault, over its steady part (from
 //!    [`HALFWAY_SETTLE_S`] after the step to its end, read from the run's
@@ -500,6 +501,45 @@ fn segment_at(segs: &[Segment], at_s: f64) -> Option<&Segment> {
     segs.iter().find(|s| (s.start_s - at_s).abs() < 1.0)
 }
 
+/// The isolation delay of the step at `at_s` to `class` (until `end_s`),
+/// from `diagnosis.csv`: from the onset to the start of the run of reports
+/// of `class` that lasts to the stretch's end, where a `changing` within a
+/// set-point's or a duty step's own transient (`changes`: at, ramp; from
+/// its start to ramp + [`TRANSIENT_MARGIN_S`] after) does not end the run:
+/// the fault-free criterion allows exactly that transient. Unknown and any
+/// other class do. `None`: not reported by the end.
+fn isolation_delay(
+    file: &Path,
+    at_s: f64,
+    end_s: f64,
+    class: u32,
+    changes: &[(f64, f64)],
+) -> anyhow::Result<Option<f64>> {
+    let mut r = csv::Reader::from_path(file)
+        .map_err(|e| anyhow::anyhow!("{}: cannot read ({e})", file.display()))?;
+    let h = r.headers()?.clone();
+    let (seq, state, cls) =
+        (column(&h, "seq", file)?, column(&h, "state", file)?, column(&h, "class", file)?);
+    let in_transient = |t: f64| {
+        changes.iter().any(|&(at, ramp)| (at..=at + ramp + TRANSIENT_MARGIN_S).contains(&t))
+    };
+    let want = class.to_string();
+    let mut streak: Option<f64> = None;
+    for row in r.records() {
+        let row = row?;
+        let t = row[seq].parse::<f64>().unwrap_or(f64::NAN) * shared::protocol::DEFAULT_PERIOD_S;
+        if !(at_s..end_s).contains(&t) {
+            continue;
+        }
+        if row[cls] == *want {
+            streak.get_or_insert(t);
+        } else if !(&row[state] == DiagnosisState::Changing.as_str() && in_transient(t)) {
+            streak = None;
+        }
+    }
+    Ok(streak.map(|t| t - at_s))
+}
+
 /// One transition run of seed `seed`: the steps' delays and wrong classes,
 /// and the halfway fault.
 fn transitions_run(
@@ -516,16 +556,11 @@ fn transitions_run(
         ..Scenario::constant(0, duration)
     };
     let dir = ctx.dir.join(format!("transitions-s{seed}"));
-    let r = one_run(
-        &dir,
-        &faults.with_duty(duty),
-        &ctx.motor,
-        seed,
-        &ctx.profile_file,
-        instance,
-        false,
-    )?;
+    let scenario = faults.with_duty(duty);
+    let r = one_run(&dir, &scenario, &ctx.motor, seed, &ctx.profile_file, instance, false)?;
     let segs = &r.outcome.watch.segments;
+    let changes = drive_changes(&scenario);
+    let log = dir.join("diagnosis.csv");
     let mut transitions = Vec::new();
     let mut halfway = None;
     for (i, w) in steps.windows(2).enumerate() {
@@ -545,11 +580,12 @@ fn transitions_run(
                 wrong: seg.wrong,
             });
         } else {
+            let end = steps.get(i + 2).map_or(duration, |s| s.at_s);
             transitions.push(Transition {
                 class: step.class,
                 previous: prev.class,
                 at_s: step.at_s,
-                isolated_s: seg.isolated_s,
+                isolated_s: isolation_delay(&log, step.at_s, end, step.class, &changes)?,
                 wrong: seg.wrong,
             });
         }

@@ -245,25 +245,29 @@ fn commission_and_diagnose(motor: &str) {
             );
         }
     }
-    // the halfway resistance: once its estimate has settled (15 s), unknown
-    // (while an estimate is young and wide after a detected change, the
-    // nearer class may be named for a moment: at most a tenth of the
-    // time), its ΔR̂ within 10 % of the truth
+    // the halfway resistance: no class named for it (fault free until the
+    // change is found, then `changing` while the estimate is young); once
+    // its estimate has settled (15 s) unknown, but for `changing` within
+    // the set-point ramp's own transient (1200 s, 30 s ramp, + 20 s: a
+    // change the detectors find there restarts the estimate), its ΔR̂
+    // within 10 % of the truth on average and 20 % at worst, along the
+    // ramp too
+    for r in d.rows.iter().filter(|r| (1130.0..1250.0).contains(&r.t)) {
+        assert!(r.reported <= 0, "{motor}: class {} reported at {:.2} s, halfway", r.reported, r.t);
+    }
     let half = 0.5 * (p.faults[1].added_r_ohm + p.faults[2].added_r_ohm);
     let log = log_rows(&d.log);
     let settled: Vec<_> = log.iter().filter(|r| (1145.0..1250.0).contains(&r.0)).collect();
-    let unknown = settled.iter().filter(|r| r.1 == "unknown").count();
-    // The issue asks for unknown throughout; measured here (seed 2):
-    // pump 100 %, fan 84 %, conveyor 61 % — a young estimate after a
-    // detected change names the nearer class for a while (README, "Any
-    // motor"). The bound keeps what holds today from getting worse.
-    assert!(unknown * 2 >= settled.len(), "{motor}: {unknown} of {} unknown", settled.len());
-    // ΔR̂ at a steady speed, before the set-point ramp at 1200 s: along a
-    // ramp the high-inertia conveyor's ΔR̂ moves by about +0.02 Ω (its
-    // acceleration's share of the sampled current; README, "Any motor")
-    let steady: Vec<_> = settled.iter().filter(|r| r.0 < 1195.0).collect();
-    let dr = steady.iter().map(|r| r.2).sum::<f64>() / steady.len() as f64;
+    for r in &settled {
+        let ramp = r.1 == "changing" && r.0 >= 1200.0;
+        assert!(r.1 == "unknown" || ramp, "{motor}: {} at {:.2} s, halfway", r.1, r.0);
+    }
+    let unknown: Vec<_> = settled.iter().filter(|r| r.1 == "unknown").collect();
+    assert!(unknown.len() * 10 >= settled.len() * 8, "{motor}: {} unknown", unknown.len());
+    let dr = unknown.iter().map(|r| r.2).sum::<f64>() / unknown.len() as f64;
     assert!((dr - half).abs() <= 0.1 * half, "{motor}: ΔR̂ {dr:.4} Ω for {half:.4} Ω");
+    let worst = unknown.iter().map(|r| (r.2 - half).abs()).fold(0.0, f64::max);
+    assert!(worst <= 0.2 * half, "{motor}: ΔR̂ off by up to {worst:.4} Ω for {half:.4} Ω");
 
     // a fault-free day under the duty: no false alarm, no long `changing`
     let day = dir.join("day.toml");

@@ -64,10 +64,6 @@ pub struct Spread {
     pub samples: u64,
 }
 
-/// `[classifier] unknown_probability` of a commissioned profile (the
-/// default's 0.999 is for trained classes, whose spread is their own).
-const COMMISSIONED_UNKNOWN_P: f64 = 0.95;
-
 /// K, the ambient temperature's wander over days that the healthy class
 /// allows for (a 20-minute run sees little of it).
 const AMBIENT_WANDER_K: f64 = 1.0;
@@ -75,6 +71,17 @@ const AMBIENT_WANDER_K: f64 = 1.0;
 /// Seconds of a replay not counted in the healthy spread: the estimate's
 /// convergence from P0 at the start.
 const SPREAD_SKIP_S: f64 = 60.0;
+
+/// Seconds between restarts of the second replay ([`healthy_spread`]):
+/// after a detected change the estimate is a fresh one, which sees the
+/// operating point of the moment rather than the long memory's average of
+/// several, and so departs further from the mean than the continuous
+/// estimate does. The healthy class must hold both.
+const RESTART_S: f64 = 45.0;
+
+/// Seconds after each restart not counted: the young estimate's own
+/// variance, which the classifier adds to the class's (P̂).
+const FRESH_SKIP_S: f64 = 5.0;
 
 /// The change detectors' tuning for this motor and its fault list
 /// (`[estimator] change_drift`, `change_threshold`, `load_change_threshold`,
@@ -194,7 +201,9 @@ pub fn commissioned_settings(
 /// through the estimator as the profile sets it up (the same
 /// [`MotorEstimator`] the estimator process runs, from the identified
 /// starting temperature), over the estimates after the first
-/// [`SPREAD_SKIP_S`] that the estimator updated outside a change; its
+/// [`SPREAD_SKIP_S`] that the estimator updated outside a change, pooled
+/// with those of the same replay restarted every [`RESTART_S`] (from
+/// [`FRESH_SKIP_S`] after each restart); its
 /// variance widened by [`AMBIENT_WANDER_K`] of ambient and by the
 /// identification's own sd.
 pub fn healthy_spread(
@@ -207,25 +216,44 @@ pub fn healthy_spread(
     let holdoff = u64::from(settings.model.change.holdoff_frames);
     let mut est = MotorEstimator::new(settings).context("the commissioned settings")?;
     est.start_winding_at(id.start_c.value);
+    // the same replay restarted every RESTART_S, as after a detected change
+    let mut fresh = MotorEstimator::new(settings).context("the commissioned settings")?;
+    fresh.start_winding_at(id.start_c.value);
     let skip = (SPREAD_SKIP_S / p.given.period_s) as usize;
+    let restart_every = ((RESTART_S / p.given.period_s) as usize).max(1);
+    let fresh_from = (FRESH_SKIP_S / p.given.period_s) as usize;
     let (mut n, mut sum, mut sq) = (0u64, [0.0; 2], [[0.0; 2]; 2]);
-    for (k, o) in obs.iter().enumerate() {
-        let e = est.step(*o);
-        let m = e.motor;
-        let x = [m.delta_r_ohm, m.delta_i_a];
-        if k < skip
-            || e.updated == 0
-            || m.since_change < holdoff
-            || !x.iter().all(|v| v.is_finite())
-        {
-            continue;
-        }
+    let mut add = |x: [f64; 2]| {
         n += 1;
         for i in 0..2 {
             sum[i] += x[i];
             for j in 0..2 {
                 sq[i][j] += x[i] * x[j];
             }
+        }
+    };
+    for (k, o) in obs.iter().enumerate() {
+        let e = est.step(*o);
+        let f = fresh.step(*o);
+        if k < skip {
+            continue;
+        }
+        let since_restart = (k - skip) % restart_every;
+        if since_restart == 0 {
+            fresh.restart();
+        }
+        let settled = |e: &shared::Estimate| {
+            let x = [e.motor.delta_r_ohm, e.motor.delta_i_a];
+            (e.updated != 0 && e.motor.since_change >= holdoff && x.iter().all(|v| v.is_finite()))
+                .then_some(x)
+        };
+        if let Some(x) = settled(&e) {
+            add(x);
+        }
+        if since_restart >= fresh_from
+            && let Some(x) = settled(&f)
+        {
+            add(x);
         }
     }
     anyhow::ensure!(n >= 100, "only {n} settled estimates in the replay: run longer");
@@ -321,10 +349,6 @@ fn profile_table(
     est.insert("load_change_threshold".into(), f(det.threshold));
     root.insert("estimator".into(), Value::Table(est));
     let mut cls = table(&mut root, "classifier")?;
-    // A departure between two signatures must be unknown, not the nearer
-    // class while its young estimate is still wide: the χ² bound at 0.95
-    // (r² 5.99 on two features), unless the layers say otherwise.
-    cls.entry("unknown_probability").or_insert(f(COMMISSIONED_UNKNOWN_P));
     let model = p.model.to_str().context("the model file's path is not UTF-8")?;
     cls.insert("model".into(), Value::String(model.to_owned()));
     let list: Vec<Value> = faults
@@ -339,7 +363,7 @@ fn profile_table(
 /// `text` with a comment after each identified key of `[motor]` and
 /// `[estimator]`: its standard deviation and where it came from.
 fn annotate(text: &str, id: &Identified) -> String {
-    let notes: [(&str, String); 16] = [
+    let notes: [(&str, String); 15] = [
         ("coil_r20_ohm", format!("Ω ± {:.2e}, identified", id.r20_ohm.sd)),
         ("ke_nominal_v_per_rpm", format!("V/rpm ± {:.2e}, identified", id.ke_v_per_rpm.sd)),
         (
@@ -360,7 +384,6 @@ fn annotate(text: &str, id: &Identified) -> String {
         ("change_threshold", "σ, the default false-alarm rate at this drift".into()),
         ("change_baseline_frames", "frames, long enough for the smallest fault's step".into()),
         ("load_memory_frames", "frames, 1.5 × the baselines' time constant".into()),
-        ("unknown_probability", "between two signatures: unknown".into()),
         ("load_change_threshold", "σ, the default false-alarm rate at this drift".into()),
     ];
     let mut out = String::with_capacity(text.len() + 1024);
