@@ -192,6 +192,102 @@ impl SerialTransport {
     pub fn low_latency(&self) -> io::Result<bool> {
         low_latency_state(self.port.as_raw_fd())
     }
+
+    /// The port's RS-485 mode ([`rs485_state`]).
+    pub fn rs485(&self) -> io::Result<Option<Rs485>> {
+        rs485_state(self.port.as_raw_fd())
+    }
+
+    /// Puts the port in RS-485 mode ([`set_rs485`]).
+    pub fn set_rs485(&self, want: &Rs485) -> io::Result<()> {
+        set_rs485(self.port.as_raw_fd(), want)
+    }
+}
+
+/// The kernel's RS-485 mode of a UART (`struct serial_rs485`,
+/// `TIOCSRS485`): RTS drives the transceiver's direction around each send.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rs485 {
+    /// RTS active while sending (SER_RS485_RTS_ON_SEND).
+    pub rts_on_send: bool,
+    /// RTS active after sending (SER_RS485_RTS_AFTER_SEND).
+    pub rts_after_send: bool,
+    /// ms of RTS before the first byte.
+    pub delay_before_send_ms: u32,
+    /// ms of RTS after the last byte.
+    pub delay_after_send_ms: u32,
+}
+
+/// `struct serial_rs485` of `<linux/serial.h>` (32 bytes).
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy)]
+struct SerialRs485 {
+    flags: u32,
+    delay_rts_before_send: u32,
+    delay_rts_after_send: u32,
+    padding: [u32; 5],
+}
+
+const TIOCGRS485: libc::c_ulong = 0x542E;
+const TIOCSRS485: libc::c_ulong = 0x542F;
+const SER_RS485_ENABLED: u32 = 1 << 0;
+const SER_RS485_RTS_ON_SEND: u32 = 1 << 1;
+const SER_RS485_RTS_AFTER_SEND: u32 = 1 << 2;
+
+/// The RS-485 mode of `fd` now: `Some` when it is on, `None` when off;
+/// `ENOTTY` (or `EINVAL`) from a driver without one (a USB adapter, a
+/// pseudo-terminal).
+pub fn rs485_state(fd: i32) -> io::Result<Option<Rs485>> {
+    let mut r = SerialRs485::default();
+    // SAFETY: TIOCGRS485 writes one serial_rs485, whose layout above is the
+    // kernel's, into `r`, which outlives the call.
+    if unsafe { libc::ioctl(fd, TIOCGRS485 as _, &mut r) } < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok((r.flags & SER_RS485_ENABLED != 0).then_some(Rs485 {
+        rts_on_send: r.flags & SER_RS485_RTS_ON_SEND != 0,
+        rts_after_send: r.flags & SER_RS485_RTS_AFTER_SEND != 0,
+        delay_before_send_ms: r.delay_rts_before_send,
+        delay_after_send_ms: r.delay_rts_after_send,
+    }))
+}
+
+/// Puts `fd` in RS-485 mode with `want`, read-modify-write: the driver's
+/// other flags (and fields this does not know) stay as they are.
+pub fn set_rs485(fd: i32, want: &Rs485) -> io::Result<()> {
+    let mut r = SerialRs485::default();
+    // SAFETY: as in `rs485_state`.
+    if unsafe { libc::ioctl(fd, TIOCGRS485 as _, &mut r) } < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    let mut flags = r.flags | SER_RS485_ENABLED;
+    for (bit, on) in
+        [(SER_RS485_RTS_ON_SEND, want.rts_on_send), (SER_RS485_RTS_AFTER_SEND, want.rts_after_send)]
+    {
+        flags = if on { flags | bit } else { flags & !bit };
+    }
+    r.flags = flags;
+    r.delay_rts_before_send = want.delay_before_send_ms;
+    r.delay_rts_after_send = want.delay_after_send_ms;
+    // SAFETY: TIOCSRS485 reads one serial_rs485 from `r` (and may write back
+    // what the driver made of it).
+    if unsafe { libc::ioctl(fd, TIOCSRS485 as _, &mut r) } < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+/// The latency timer (ms) of the USB serial adapter behind `path` (a
+/// `/dev/serial/by-id/…` link is followed), where its driver has one in
+/// sysfs (FTDI's `latency_timer`); `None` elsewhere.
+pub fn latency_timer_ms(path: &str) -> Option<u32> {
+    let real = std::fs::canonicalize(path).ok()?;
+    let name = real.file_name()?.to_string_lossy().into_owned();
+    std::fs::read_to_string(format!("/sys/class/tty/{name}/device/latency_timer"))
+        .ok()?
+        .trim()
+        .parse()
+        .ok()
 }
 
 /// `struct serial_struct` of `<linux/serial.h>`.

@@ -64,7 +64,6 @@ pub struct Diagnoser {
     model: Model,
     bound: f64,
     hysteresis: Hysteresis,
-    first_sample_ns: u64,
     stale_after_estimates: u64,
     stale_after_ns: u64,
     since_update: u64,
@@ -101,7 +100,6 @@ impl Diagnoser {
             model,
             bound,
             hysteresis: Hysteresis::new(hold),
-            first_sample_ns: 0,
             stale_after_estimates: 0,
             stale_after_ns: 0,
             since_update: 0,
@@ -234,9 +232,6 @@ impl Diagnoser {
     /// `e`'s seq and stamps; `stamps.diagnosis_published_ns` is left for the
     /// publisher to set.
     pub fn diagnose(&mut self, e: &Estimate, now_ns: u64) -> (Diagnosis, Classification) {
-        if self.first_sample_ns == 0 {
-            self.first_sample_ns = e.stamps.sample_ns;
-        }
         self.last_estimate_ns = now_ns;
         if e.updated != 0 {
             self.since_update = 0;
@@ -331,16 +326,6 @@ impl Diagnoser {
         self.stale
     }
 
-    /// Seconds from the first estimate's sample instant to `sample_ns`;
-    /// NaN if either is missing.
-    pub fn motor_time_s(&self, sample_ns: u64) -> f64 {
-        if self.first_sample_ns == 0 || sample_ns == 0 {
-            f64::NAN
-        } else {
-            (sample_ns as i128 - self.first_sample_ns as i128) as f64 / 1e9
-        }
-    }
-
     /// The model.
     pub fn model(&self) -> &Model {
         &self.model
@@ -395,7 +380,6 @@ mod tests {
         assert_eq!(reported, [CLASS_NONE, CLASS_NONE, 0, 0, 0, 0, 0, CLASS_UNKNOWN]);
         use DiagnosisState::*;
         assert_eq!(states, [Changing, Changing, Ok, Ok, Ok, Ok, Ok, Unknown]);
-        assert!((sut.motor_time_s(5_000_000_000 + 7 * 20_000_000) - 0.14).abs() < 1e-12);
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //!
 //! Columns: `seq,motor_time_s,r_ohm,ke_v_per_rpm,class,p0,…,p{n−1},latency_us,instant_class,nearest_class,min_mahalanobis2,sample_ns,state`,
 //! then `r20_norm_ohm,i_mean_a,winding_c,x0,x0_sd,x1,x1_sd,since_change_s,changes,change_level`,
-//! then `delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why`.
+//! then `delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why`, then `time`.
 //!
 //! - `class`: the reported class (after hysteresis): its number, `unknown`
 //!   (the nearest class is past the χ² bound), or `none` (no class is
@@ -14,10 +14,12 @@
 //!   yet), `unknown`, `stale` (no updated estimate for
 //!   `[classifier] stale_after_ms`; a stale row without a frame has empty
 //!   `motor_time_s`, `latency_us` and `sample_ns` 0), or `degraded`.
-//! - `motor_time_s`: seconds since the sample instant (`stamps.sample_ns`)
-//!   of the first estimate this classifier run received; it restarts at 0
-//!   when a run appends to an existing log. `sample_ns` is the absolute
-//!   CLOCK_MONOTONIC sample instant, for joining with other records.
+//! - `motor_time_s`: the motor's time, frames × period ([`MotorClock`]):
+//!   0 at the log's first row, and continued from the log's last row when
+//!   a run appends to it (a restart of any process), so it never goes
+//!   back; in fast mode too. `sample_ns` is the absolute CLOCK_MONOTONIC
+//!   sample instant, for joining with other records; `time` the wall
+//!   clock at it (RFC 3339, UTC, milliseconds), for a person.
 //! - `latency_us`: sample instant to diagnosis published, end to end (SPEC §6).
 //! - Empty `motor_time_s` / `latency_us` where a stamp is missing (0).
 //! - `delta_r_ohm`, `delta_i_a`: the size of the departure from the healthy
@@ -53,7 +55,7 @@ pub fn header(n_classes: usize) -> String {
     h.push_str(
         ",r20_norm_ohm,i_mean_a,winding_c,x0,x0_sd,x1,x1_sd,since_change_s,changes,change_level",
     );
-    h.push_str(",delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why");
+    h.push_str(",delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why,time");
     h
 }
 
@@ -64,10 +66,11 @@ pub fn header(n_classes: usize) -> String {
 pub fn format_row(
     buf: &mut Vec<u8>,
     d: &Diagnosis,
-    motor_time_s: f64,
+    row: RowTimes<'_>,
     n_classes: usize,
     period_s: f64,
 ) {
+    let motor_time_s = row.motor_time_s;
     let n = n_classes.min(d.n_classes as usize);
     push_int(buf, d.seq);
     buf.push(b',');
@@ -125,7 +128,148 @@ pub fn format_row(
     }
     buf.push(b',');
     push_text(buf, shared::why::text(d.why));
+    buf.push(b',');
+    if let (Some(ns), Some(fmt)) = (row.wall_ns, row.format) {
+        let _ = time::OffsetDateTime::from_unix_timestamp_nanos(ns)
+            .map_err(|_| ())
+            .and_then(|t| t.format_into(buf, fmt).map_err(|_| ()));
+    }
     buf.push(b'\n');
+}
+
+/// A row's times: its motor time (NaN if unknown) and the wall clock at its
+/// frame's sample (ns since the Unix epoch, UTC) with the format for it.
+#[derive(Debug, Clone, Copy)]
+pub struct RowTimes<'a> {
+    /// s, [`MotorClock`]'s.
+    pub motor_time_s: f64,
+    /// ns since 1970 UTC at the sample; `None` without a sample.
+    pub wall_ns: Option<i128>,
+    /// [`time_format`]'s.
+    pub format: Option<&'a [time::format_description::FormatItem<'a>]>,
+}
+
+impl RowTimes<'_> {
+    /// A motor time and no wall clock (tests, offline tools).
+    pub fn motor(motor_time_s: f64) -> Self {
+        Self { motor_time_s, wall_ns: None, format: None }
+    }
+}
+
+/// The `time` column's format: RFC 3339 in UTC with milliseconds,
+/// `2026-12-18T16:09:07.123Z`.
+pub fn time_format() -> Vec<time::format_description::FormatItem<'static>> {
+    time::format_description::parse_borrowed::<1>(
+        "[year]-[month]-[day]T[hour]:[minute]:[second].[subsecond digits:3]Z",
+    )
+    .expect("a valid format description")
+}
+
+/// CLOCK_REALTIME − CLOCK_MONOTONIC now (ns): added to a sample instant
+/// (CLOCK_MONOTONIC, SPEC §6) it gives the wall clock of that instant. The
+/// real-time clock is read between two monotonic reads, and the closest of
+/// three such brackets kept: a thread preempted between two reads would
+/// otherwise be off by the preemption.
+fn wall_offset_ns() -> Option<i128> {
+    use nix::time::{ClockId, clock_gettime};
+    let ns = |c| {
+        clock_gettime(c)
+            .ok()
+            .map(|t| i128::from(t.tv_sec()) * 1_000_000_000 + i128::from(t.tv_nsec()))
+    };
+    let mut best: Option<(i128, i128)> = None;
+    for _ in 0..3 {
+        let m1 = ns(ClockId::CLOCK_MONOTONIC)?;
+        let r = ns(ClockId::CLOCK_REALTIME)?;
+        let m2 = ns(ClockId::CLOCK_MONOTONIC)?;
+        let (width, off) = (m2 - m1, r - (m1 + m2) / 2);
+        if best.is_none_or(|(w, _)| width < w) {
+            best = Some((width, off));
+        }
+    }
+    best.map(|(_, off)| off)
+}
+
+/// The wall clock of sample instants: [`wall_offset_ns`] taken again once
+/// a second of samples, so that the rows between agree to the nanosecond.
+#[derive(Debug, Clone, Copy, Default)]
+struct WallClock {
+    /// (sample_ns at the last reading, the offset then).
+    last: Option<(u64, i128)>,
+}
+
+impl WallClock {
+    /// ns since 1970 UTC at `sample_ns`; `None` without a sample.
+    fn at(&mut self, sample_ns: u64) -> Option<i128> {
+        if sample_ns == 0 {
+            return None;
+        }
+        let stale = self.last.is_none_or(|(at, _)| sample_ns.abs_diff(at) > 1_000_000_000);
+        if stale && let Some(off) = wall_offset_ns() {
+            self.last = Some((sample_ns, off));
+        }
+        self.last.map(|(_, off)| i128::from(sample_ns) + off)
+    }
+}
+
+/// The log's time axis: `motor_time_s` of each row, continued across
+/// restarts (module docs). Frames come one per period, so the motor time
+/// of frame `seq` is the last row's plus (seq − its seq) periods; when
+/// the sequence went back (acquisition restarted), the time its samples
+/// are apart on CLOCK_MONOTONIC, at least one period. It never goes back.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotorClock {
+    period_s: f64,
+    /// (seq, sample_ns, motor_time_s) of the last row with a sample.
+    last: Option<(u64, u64, f64)>,
+}
+
+impl MotorClock {
+    /// From 0 at the first row, for frames every `period_s`.
+    pub fn new(period_s: f64) -> Self {
+        Self { period_s, last: None }
+    }
+
+    /// Continuing after a row of `seq`, sampled at `sample_ns`, at
+    /// `motor_time_s`.
+    pub fn after(period_s: f64, seq: u64, sample_ns: u64, motor_time_s: f64) -> Self {
+        Self { period_s, last: Some((seq, sample_ns, motor_time_s)) }
+    }
+
+    /// The motor time of the row of frame `seq` sampled at `sample_ns`;
+    /// NaN without a sample (a stale row without a frame).
+    pub fn at(&mut self, seq: u64, sample_ns: u64) -> f64 {
+        if sample_ns == 0 {
+            return f64::NAN;
+        }
+        let t = match self.last {
+            None => 0.0,
+            Some((s, ns, t)) => {
+                let periods = if seq > s {
+                    (seq - s) as f64
+                } else if seq == s && sample_ns == ns {
+                    0.0
+                } else if sample_ns > ns {
+                    ((sample_ns - ns) as f64 * 1e-9 / self.period_s).round().max(1.0)
+                } else {
+                    1.0
+                };
+                t + periods * self.period_s
+            }
+        };
+        self.last = Some((seq, sample_ns, t));
+        t
+    }
+}
+
+/// (seq, sample_ns, motor_time_s) of a row of this log, if it has all three.
+fn row_times(row: &[u8], sample_col: usize) -> Option<(u64, u64, f64)> {
+    let text = std::str::from_utf8(row).ok()?;
+    let mut f = text.split(',');
+    let seq = f.next()?.parse().ok()?;
+    let t: f64 = f.next()?.parse().ok()?;
+    let sample_ns = text.split(',').nth(sample_col)?.parse().ok()?;
+    (t.is_finite() && sample_ns != 0).then_some((seq, sample_ns, t))
 }
 
 /// `text` as a CSV field: quoted, its quotes doubled, if it holds a comma,
@@ -157,7 +301,7 @@ fn push_num(buf: &mut Vec<u8>, v: f64, decimals: usize) {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy)]
 pub enum LogItem {
-    /// A diagnosis and its motor time (NaN if unknown).
+    /// A diagnosis and its motor time (NaN if unknown; [`MotorClock`]).
     Row(Diagnosis, f64),
     /// The warm state to save (on a change of the reported class).
     Warm(WarmState),
@@ -171,6 +315,7 @@ pub const QUEUE: usize = 1024;
 pub struct DiagnosisLog {
     thread: LogThread<LogItem>,
     path: PathBuf,
+    clock: MotorClock,
 }
 
 impl DiagnosisLog {
@@ -191,6 +336,18 @@ impl DiagnosisLog {
             .map_err(LogError::Open)?;
         let path = log.path().to_owned();
         let period_s = f64::from(period_ms) / 1000.0;
+        // the time axis goes on from the log's last row with a sample
+        let h = header(n_classes);
+        let sample_col = h.split(',').position(|c| c == "sample_ns").expect("a sample_ns column");
+        let clock = match log.last_row(|r| row_times(r, sample_col).is_some()) {
+            Some(r) => {
+                let (seq, ns, t) = row_times(&r, sample_col).expect("kept for its times");
+                MotorClock::after(period_s, seq, ns, t)
+            }
+            None => MotorClock::new(period_s),
+        };
+        let format = time_format();
+        let mut wall = WallClock::default();
         let thread = LogThread::spawn(
             "diagnosis-log",
             log,
@@ -198,7 +355,12 @@ impl DiagnosisLog {
             lossless,
             move |item: &LogItem, buf: &mut Vec<u8>| match item {
                 LogItem::Row(d, t) => {
-                    format_row(buf, d, *t, n_classes, period_s);
+                    let times = RowTimes {
+                        motor_time_s: *t,
+                        wall_ns: wall.at(d.stamps.sample_ns),
+                        format: Some(&format),
+                    };
+                    format_row(buf, d, times, n_classes, period_s);
                     1
                 }
                 LogItem::Warm(w) => {
@@ -214,13 +376,19 @@ impl DiagnosisLog {
             what: "start its writer thread",
             source,
         })?;
-        Ok(Self { thread, path })
+        Ok(Self { thread, path, clock })
     }
 
     /// Queues one line for `d` (never waits in real time; a full queue is
     /// counted in [`LogStats::rows_dropped`]).
     pub fn append(&self, d: &Diagnosis, motor_time_s: f64) -> bool {
         self.thread.send(LogItem::Row(*d, motor_time_s))
+    }
+
+    /// The time axis as the log left it: continue it with
+    /// [`MotorClock::at`] for the rows appended.
+    pub fn clock(&self) -> MotorClock {
+        self.clock
     }
 
     /// Queues the warm state to be saved.
@@ -335,7 +503,7 @@ mod tests {
         let column = header(5).split(',').position(|c| c == "since_change_s").unwrap();
         let since = |period_s: f64| {
             let mut buf = Vec::new();
-            format_row(&mut buf, &d, 1.0, 5, period_s);
+            format_row(&mut buf, &d, RowTimes::motor(1.0), 5, period_s);
             let row = String::from_utf8(buf).unwrap();
             row.trim_end().split(',').nth(column).unwrap().to_owned()
         };
@@ -347,7 +515,7 @@ mod tests {
     fn the_size_and_why_are_the_last_columns() {
         let h = header(5);
         assert!(
-            h.ends_with(",change_level,delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why"),
+            h.ends_with(",change_level,delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why,time"),
             "appended after the columns before: {h}"
         );
         let mut d = diagnosis(3, CLASS_UNKNOWN);
@@ -358,11 +526,11 @@ mod tests {
         d.motor.delta_i_sd = f64::NAN;
         let row = |d: &Diagnosis| {
             let mut buf = Vec::new();
-            format_row(&mut buf, d, 1.0, 5, 0.02);
+            format_row(&mut buf, d, RowTimes::motor(1.0), 5, 0.02);
             let text = String::from_utf8(buf).unwrap();
             let cells: Vec<String> = text.trim_end().split(',').map(str::to_owned).collect();
             assert_eq!(cells.len(), h.split(',').count(), "{text}");
-            cells[cells.len() - 5..].to_vec()
+            cells[cells.len() - 6..cells.len() - 1].to_vec()
         };
         assert_eq!(row(&d), ["0.610000", "0.020000", "-0.000400", "", "between classes"]);
         d.why = shared::why::NONE;
@@ -442,9 +610,9 @@ mod tests {
         }
         let w = shared::why::text(d.why);
         let _ = if w.contains(',') {
-            writeln!(buf, ",\"{}\"", w.replace('"', "\"\""))
+            writeln!(buf, ",\"{}\",", w.replace('"', "\"\""))
         } else {
-            writeln!(buf, ",{w}")
+            writeln!(buf, ",{w},")
         };
     }
 
@@ -501,7 +669,7 @@ mod tests {
             d.stamps.diagnosis_published_ns = d.stamps.sample_ns.saturating_add(latency_ns);
             for n in [5, n_classes as usize] {
                 let (mut ours, mut want) = (Vec::new(), Vec::new());
-                format_row(&mut ours, &d, t, n, shared::protocol::DEFAULT_PERIOD_S);
+                format_row(&mut ours, &d, RowTimes::motor(t), n, shared::protocol::DEFAULT_PERIOD_S);
                 reference_row(&mut want, &d, t, n);
                 proptest::prop_assert_eq!(String::from_utf8_lossy(&ours), String::from_utf8_lossy(&want));
             }
@@ -544,5 +712,55 @@ mod tests {
             "seq,other\n1,2\n"
         );
         assert!(std::fs::read_to_string(&path).unwrap().starts_with(&header(5)));
+    }
+
+    #[test]
+    fn motor_time_goes_on_across_a_restart_and_never_back() {
+        let mut c = MotorClock::new(0.02);
+        let ns = |k: u64| 1_000_000_000 + k * 20_000_000;
+        assert_eq!(c.at(5, ns(5)), 0.0);
+        assert!((c.at(8, ns(8)) - 0.06).abs() < 1e-12, "a lost frame counts");
+        assert!(c.at(9, 0).is_nan(), "no sample: no time, and nothing moves");
+        // acquisition restarted: the sequence begins again, 2 s later
+        let t = c.at(0, ns(8) + 2_000_000_000);
+        assert!((t - 2.06).abs() < 1e-9, "{t}");
+        // the clock went back too (a reboot): one period on
+        assert!((c.at(0, 5) - 2.08).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_reopened_log_continues_its_time_axis_and_writes_the_wall_clock() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("d.csv");
+        let sut = open(&path);
+        let mut clock = sut.clock();
+        for seq in [10, 11, 12] {
+            let d = diagnosis(seq, 0);
+            let t = clock.at(d.seq, d.stamps.sample_ns);
+            sut.append(&d, t);
+        }
+        // a stale row without a frame last
+        let mut stale = diagnosis(13, 0);
+        stale.stamps.sample_ns = 0;
+        sut.append(&stale, f64::NAN);
+        sut.finish();
+        // the classifier restarts: the estimates go on at seq 20
+        let sut = open(&path);
+        let mut clock = sut.clock();
+        let d = diagnosis(20, 0);
+        let t = clock.at(d.seq, d.stamps.sample_ns);
+        sut.append(&d, t);
+        sut.finish();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let r = rows(&text);
+        let times: Vec<&str> = r[1..].iter().map(|row| row[1].as_str()).collect();
+        assert_eq!(times, ["0.000", "0.020", "0.040", "", "0.200"]);
+        // the wall clock at the sample: RFC 3339, UTC, milliseconds
+        let time = r[1].last().unwrap();
+        assert_eq!(time.len(), "2026-12-18T16:09:07.123Z".len(), "{time}");
+        assert!(time.ends_with('Z') && time.as_bytes()[10] == b'T', "{time}");
+        let year: i32 = time[..4].parse().unwrap();
+        assert!(year >= 2024, "{time}");
+        assert_eq!(r[4].last().unwrap(), "", "no sample, no time");
     }
 }

@@ -26,7 +26,7 @@ use tracing::{debug, error, info, trace, warn};
 
 use crate::config::Settings;
 use crate::diagnoser::Diagnoser;
-use crate::diagnosis_log::DiagnosisLog;
+use crate::diagnosis_log::{DiagnosisLog, MotorClock};
 use crate::error::RunError;
 use crate::latency_log::LatencyLog;
 use crate::screen::{Counters, Monitor, class_text};
@@ -69,6 +69,8 @@ pub struct Classifier<O: Outputs> {
     /// Only while a screen is on.
     monitor: Option<Arc<Mutex<Monitor>>>,
     log: DiagnosisLog,
+    /// The log's time axis, continued from its last row.
+    clock: MotorClock,
     latency: Latency,
     hlog: Option<LatencyLog>,
     instance: String,
@@ -160,6 +162,7 @@ impl<O: Outputs> Classifier<O> {
             class_names: (0..model.n_classes()).map(|i| model.class_name(i).to_owned()).collect(),
             counters: Counters::default(),
             monitor,
+            clock: log.clock(),
             log,
             latency,
             hlog,
@@ -398,7 +401,7 @@ impl<O: Outputs> Classifier<O> {
             self.latency.record(&stages[..STAGES]);
             self.last_diagnosis_ns = d.stamps.diagnosis_published_ns;
         }
-        let t = self.diagnoser.motor_time_s(d.stamps.sample_ns);
+        let t = self.clock.at(d.seq, d.stamps.sample_ns);
         self.log.append(&d, t);
         if let Some(m) = &self.monitor {
             let mut m = m.lock().unwrap_or_else(|e| e.into_inner());

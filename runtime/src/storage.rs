@@ -386,6 +386,25 @@ impl RotatingLog {
         &self.path
     }
 
+    /// The last whole row (without its newline) of this log under its
+    /// header that `keep` accepts, among the last 64 KiB of rows: of the
+    /// current file, or when that has none, of the newest rotated file that
+    /// begins with the same header. `None` when there is none (a new log,
+    /// or one begun under another header). For a writer that continues
+    /// what the rows say, such as a time axis.
+    pub fn last_row(&self, keep: impl Fn(&[u8]) -> bool) -> Option<Vec<u8>> {
+        if let Some(row) = last_row_of(&self.path, &self.header, &keep) {
+            return Some(row);
+        }
+        let dir = self.path.parent()?;
+        let newest = std::fs::read_dir(dir)
+            .ok()?
+            .flatten()
+            .filter_map(|e| self.family.index_of(&e.file_name().to_string_lossy()))
+            .max()?;
+        last_row_of(&dir.join(self.family.rotated(newest)), &self.header, &keep)
+    }
+
     /// Opens the current file: repairs a torn tail, rotates a foreign header
     /// out, and leaves `len` at its size (0: the header goes with the next rows).
     fn open_current(&mut self) -> io::Result<()> {
@@ -576,6 +595,27 @@ pub fn last_newline_end(file: &File, len: u64) -> io::Result<u64> {
         end = start;
     }
     Ok(0)
+}
+
+/// The last whole line after `header` in the file at `path` that `keep`
+/// accepts, among its last 64 KiB, if the file begins with `header`.
+fn last_row_of(path: &Path, header: &[u8], keep: &dyn Fn(&[u8]) -> bool) -> Option<Vec<u8>> {
+    let file = File::open(path).ok()?;
+    let len = file.metadata().ok()?.len();
+    let mut head = vec![0u8; header.len()];
+    if len <= header.len() as u64 || file.read_exact_at(&mut head, 0).is_err() || head != header {
+        return None;
+    }
+    let end = last_newline_end(&file, len).ok()?;
+    let from = end.saturating_sub(64 * 1024).max(header.len() as u64);
+    let mut tail = vec![0u8; (end - from) as usize];
+    file.read_exact_at(&mut tail, from).ok()?;
+    let mut lines: Vec<&[u8]> = tail.split(|&b| b == b'\n').collect();
+    lines.pop(); // after the last newline: empty
+    if from > header.len() as u64 && !lines.is_empty() {
+        lines.remove(0); // maybe cut at `from`
+    }
+    lines.into_iter().rev().find(|l| keep(l)).map(<[u8]>::to_vec)
 }
 
 /// FNV-1a 64 of `bytes`: the checksum of the small state files.

@@ -248,6 +248,49 @@ fn running_pid(instance: &str, process: &str) -> Option<u32> {
     holder.split_whitespace().last()?.parse().ok()
 }
 
+/// The verdict for the port's RS-485 mode: what the driver says now
+/// (TIOCGRS485), against `[link] rs485` (`asked`).
+pub fn rs485_verdict(
+    port: &str,
+    state: std::io::Result<Option<acquisition::transport::Rs485>>,
+    asked: bool,
+) -> Finding {
+    let line = |verdict, line| Finding { verdict, line };
+    match (state, asked) {
+        (Ok(Some(m)), _) => line(
+            Verdict::Ok,
+            format!(
+                "serial port {port}: RS-485 mode on (RTS on send {}, after send {}, delays {}/{} ms)",
+                m.rts_on_send, m.rts_after_send, m.delay_before_send_ms, m.delay_after_send_ms
+            ),
+        ),
+        (Ok(None), true) => line(
+            Verdict::Ok,
+            format!(
+                "serial port {port}: RS-485 mode off now; acquisition turns it on at open ([link] rs485 = true)"
+            ),
+        ),
+        (Ok(None), false) => line(
+            Verdict::Note,
+            format!(
+                "serial port {port}: RS-485 mode off; a UART whose transceiver follows RTS needs [link] rs485 = true"
+            ),
+        ),
+        (Err(e), true) => line(
+            Verdict::Fail,
+            format!(
+                "serial port {port}: [link] rs485 = true, but its driver has no RS-485 mode ({e}); a USB adapter switches the transceiver itself: set rs485 = false"
+            ),
+        ),
+        (Err(_), false) => line(
+            Verdict::Ok,
+            format!(
+                "serial port {port}: its driver has no RS-485 mode (a USB adapter or a pseudo-terminal switches direction itself)"
+            ),
+        ),
+    }
+}
+
 /// The verdict for the adapter's buffering: `latency_timer` of an FTDI
 /// adapter in ms (from sysfs), and the driver's ASYNC_LOW_LATENCY flag
 /// (`Err(ENOTTY)` for a pseudo-terminal); `sets_it`: acquisition asks for
@@ -705,14 +748,10 @@ fn check_port(
     match acquisition::transport::SerialTransport::open(port, baud) {
         Ok(t) => {
             out.ok(format!("serial port {port}: opens exclusively at {baud} 8N1"));
-            let name =
-                real.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            let timer =
-                std::fs::read_to_string(format!("/sys/class/tty/{name}/device/latency_timer"))
-                    .ok()
-                    .and_then(|t| t.trim().parse::<u32>().ok());
+            let timer = acquisition::transport::latency_timer_ms(port);
             let flag = t.low_latency().map_err(|e| e.raw_os_error().unwrap_or(0));
             out.0.push(latency_verdict(port, timer, flag, link.is_none_or(|l| l.low_latency)));
+            out.0.push(rs485_verdict(port, t.rs485(), link.is_some_and(|l| l.rs485)));
         }
         Err(e) => out.fail(format!("{e}")),
     }
@@ -856,6 +895,30 @@ mod tests {
         assert_eq!(v.verdict, Verdict::Fail);
         assert!(v.line.contains("low_latency = false"), "{}", v.line);
         assert_eq!(latency_verdict("/dev/ttyS0", None, Ok(false), true).verdict, Verdict::Ok);
+    }
+
+    #[test]
+    fn the_rs485_mode_is_judged_against_the_link_table() {
+        use acquisition::transport::Rs485;
+        let enotty = || Err(std::io::Error::from_raw_os_error(libc::ENOTTY));
+        let v = rs485_verdict("/dev/ttyUSB0", enotty(), true);
+        assert_eq!(v.verdict, Verdict::Fail);
+        assert!(
+            v.line.contains("rs485 = true") && v.line.contains("set rs485 = false"),
+            "{}",
+            v.line
+        );
+        assert_eq!(rs485_verdict("/dev/ttyUSB0", enotty(), false).verdict, Verdict::Ok);
+        let on = Rs485 {
+            rts_on_send: true,
+            rts_after_send: false,
+            delay_before_send_ms: 0,
+            delay_after_send_ms: 2,
+        };
+        let v = rs485_verdict("/dev/ttyS1", Ok(Some(on)), true);
+        assert_eq!(v.verdict, Verdict::Ok);
+        assert!(v.line.contains("RS-485 mode on") && v.line.contains("0/2 ms"), "{}", v.line);
+        assert_eq!(rs485_verdict("/dev/ttyS1", Ok(None), false).verdict, Verdict::Note);
     }
 
     #[test]

@@ -37,7 +37,17 @@ pub fn binaries_dir(needed: &[&str]) -> anyhow::Result<PathBuf> {
         if dir.ends_with("release") {
             cmd.arg("--release");
         }
+        // a fresh clone builds them all here (minutes): say so, on one line
+        let t0 = std::time::Instant::now();
+        eprint!(
+            "fdi: building the process binaries (cargo build -p acquisition -p estimator -p classifier) … "
+        );
         let st = cmd.status()?;
+        eprintln!(
+            "{} in {:.1} s",
+            if st.success() { "done" } else { "failed" },
+            t0.elapsed().as_secs_f64()
+        );
         anyhow::ensure!(st.success(), "building the process binaries failed");
     }
     let missing: Vec<&str> = needed.iter().copied().filter(|b| !dir.join(b).exists()).collect();

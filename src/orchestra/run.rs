@@ -385,11 +385,25 @@ impl<'a, W: Watch> Run<'a, W> {
         opts: &'a RunOptions,
         open_watch: impl FnOnce(&Node) -> anyhow::Result<W>,
     ) -> anyhow::Result<Self> {
-        let file = runtime::config::load_for(&opts.instance, opts.config.as_deref())?;
+        // A configuration a member would refuse stops the run before any
+        // process starts, and leaves no run folder behind (an empty one).
+        let checked = runtime::config::load_for(&opts.instance, opts.config.as_deref())
+            .map_err(anyhow::Error::from)
+            .and_then(|file| {
+                let plan = Plan::new(&opts.spec(), &file);
+                plan.check(&file).map(|()| plan)
+            });
+        let plan = match checked {
+            Ok(plan) => plan,
+            Err(e) => {
+                if opts.simulated() {
+                    let _ = std::fs::remove_dir(&opts.state_dir);
+                }
+                return Err(e);
+            }
+        };
         // One launcher per instance, and none while its processes run elsewhere
         // (by hand or under systemd): checked before anything starts.
-        let plan = Plan::new(&opts.spec(), &file);
-        plan.check(&file)?;
         let claim = Claim::new(plan, "stop it first or choose another --instance")?;
         if opts.simulated() {
             // A simulated scenario starts from a fresh motor: a checkpoint or

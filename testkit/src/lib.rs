@@ -218,7 +218,13 @@ pub fn watchdog(name: &str, limit: Duration) -> Watchdog {
     let name = name.to_owned();
     std::thread::spawn(move || {
         if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(limit) {
-            eprintln!("watchdog: test {name} still running after {limit:?}; aborting");
+            // straight to the descriptor: a test's eprintln! is captured,
+            // and the capture is lost with the process
+            use std::io::Write as _;
+            let _ = writeln!(
+                std::io::stderr(),
+                "watchdog: test {name} still running after {limit:?}; aborting"
+            );
             std::process::exit(101);
         }
     });

@@ -269,3 +269,70 @@ fn real_time_silence_counts_misses_and_rerequests() {
         assert_eq!(f.stamps.last_byte_ns - f.stamps.sample_ns, 5_729_166);
     }
 }
+
+/// `[link] rs485 = true` on a line whose driver has no RS-485 mode (a
+/// pseudo-terminal, as a USB adapter): one line naming the device and the
+/// driver's answer, and a non-zero exit.
+#[test]
+fn rs485_mode_asked_of_a_driver_without_one_is_one_line_naming_the_device() {
+    let _w = watchdog("rs485 refused", Duration::from_secs(120));
+    let dir = TempDir::new("acq-rs485");
+    let inst = instance("acq-rs485");
+    let link = dir.join("tty");
+    let cfg = dir.join("rs485.toml");
+    std::fs::write(&cfg, "[link]\nrs485 = true\nrs485_delay_after_send_ms = 1\n").unwrap();
+    let _sim = board_sim(&link, &inst, &["--linger", "30"]);
+    let (ok, err) = fdi_tests::run_to_end(
+        "acquisition",
+        &["--port", link.to_str().unwrap(), "--instance", &inst, "--config", cfg.to_str().unwrap()],
+    );
+    assert!(!ok, "{err}");
+    let last = err.lines().last().unwrap_or_default();
+    assert!(
+        last.contains(link.to_str().unwrap())
+            && last.contains("rs485 = true")
+            && last.contains("Inappropriate ioctl"),
+        "{err}"
+    );
+}
+
+/// `[link] rs485 = false` (the default) makes no RS-485 ioctl: acquisition
+/// under strace, its frames flowing, never asks for TIOCGRS485/TIOCSRS485.
+#[test]
+fn without_rs485_mode_no_rs485_ioctl_is_made() {
+    fdi_tests::need(&["strace"]);
+    let _w = watchdog("no rs485 ioctl", Duration::from_secs(120));
+    let dir = TempDir::new("acq-strace");
+    let inst = instance("acq-strace");
+    let link = dir.join("tty");
+    let trace = dir.join("strace.txt");
+    let node = shared::ipc::node("test-acq-strace").unwrap();
+    let frames_in = Inlet::<Frame>::open(&node, &inst, topic::FRAMES).unwrap();
+    let _sim = board_sim(&link, &inst, &["--linger", "30", "--no-truth"]);
+    let mut cmd = std::process::Command::new("strace");
+    cmd.args(["-f", "-qq", "-e", "trace=ioctl", "-o"])
+        .arg(&trace)
+        .arg(fdi_tests::bin("acquisition"))
+        .arg("--port")
+        .arg(&link)
+        .args(["--instance", &inst])
+        .env("RUST_LOG", "warn");
+    let mut acq = fdi_tests::Proc::spawn("strace acquisition", cmd);
+    let mut frames = Vec::new();
+    while frames.len() < 50 {
+        assert!(frames_in.wait(Duration::from_secs(10)).unwrap(), "no frames under strace");
+        drain(&frames_in, &mut frames);
+    }
+    // the tracee, not strace (which would detach and leave it running)
+    let pid = acq.pid();
+    let children = std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap();
+    let tracee: i32 = children.split_whitespace().next().expect("strace's tracee").parse().unwrap();
+    // SAFETY: kill(2) on the acquisition this test started.
+    unsafe { libc::kill(tracee, libc::SIGTERM) };
+    assert!(acq.wait().success(), "acquisition under strace did not stop cleanly");
+    let text = std::fs::read_to_string(&trace).unwrap();
+    assert!(text.contains("TCGETS") || text.contains("TIOCEXCL"), "strace saw no ioctl:\n{text}");
+    for asked in ["TIOCGRS485", "TIOCSRS485", "0x542e", "0x542f"] {
+        assert!(!text.contains(asked), "{asked} made with rs485 = false:\n{text}");
+    }
+}

@@ -83,7 +83,7 @@ fn a_bad_key_in_a_layer_is_one_line_naming_the_file_and_the_key() {
 
 /// The launcher resolves every member's configuration before it starts any:
 /// a key no process knows is one line naming the member, the file and the
-/// key, a non-zero exit, and no process log (none was started).
+/// key, a non-zero exit, and no run folder (no process was started).
 #[test]
 fn a_demo_with_a_misspelt_key_stops_before_any_process_starts() {
     let dir = TempDir::new("cfg-demo");
@@ -106,8 +106,6 @@ fn a_demo_with_a_misspelt_key_stops_before_any_process_starts() {
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(err.starts_with("fdi: estimator: config file "), "{err}");
     assert!(err.contains("bad.toml") && err.contains("`forgeting_factor`"), "{err}");
-    for log in ["board-sim.log", "acquisition.log", "estimator.log", "classifier.log"] {
-        assert!(!run.join(log).exists(), "{log}: a process was started");
-    }
+    assert!(!run.exists(), "no run folder left behind");
     assert!(String::from_utf8_lossy(&out.stdout).is_empty(), "no summary");
 }

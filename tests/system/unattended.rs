@@ -413,7 +413,23 @@ fn every_kind_of_restart_resumes_warm() {
         check(&format!("kill -9 {kind}"), &before, &after);
     }
     assert!(stop(&mut run, libc::SIGINT).success());
-    assert!(!csv_rows(&state, "diagnosis").is_empty(), "whole lines after every kind of stop");
+    let rows = csv_rows(&state, "diagnosis");
+    assert!(!rows.is_empty(), "whole lines after every kind of stop");
+    // the log's time axis through all of it: motor time never back, and
+    // the wall clock at each sample (RFC 3339, UTC, ms) in the last column
+    // (the wall clock is re-read once a second, so it may step by a few
+    // µs there; an NTP step could move it further: not asserted)
+    let mut last = f64::NEG_INFINITY;
+    for f in rows.iter().filter(|f| !f[1].is_empty()) {
+        let (t, wall) = (f[1].parse::<f64>().unwrap(), f.last().unwrap());
+        assert!(t >= last, "motor_time_s {t} after {last} (seq {})", f[0]);
+        let b = wall.as_bytes();
+        assert!(
+            b.len() == 24 && b[10] == b'T' && b[19] == b'.' && wall.ends_with('Z'),
+            "time {wall:?}"
+        );
+        last = t;
+    }
     let est_log = std::fs::read_to_string(state.join("estimator.log")).unwrap();
     assert!(est_log.matches("warm start: resumed from checkpoint").count() >= 4, "{est_log}");
     let cls_log = std::fs::read_to_string(state.join("classifier.log")).unwrap();

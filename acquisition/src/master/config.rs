@@ -37,8 +37,33 @@ pub struct LinkConfig {
     /// ask the driver for ASYNC_LOW_LATENCY (an FTDI adapter otherwise holds
     /// bytes up to 16 ms).
     pub low_latency: bool,
+    /// put the port in the kernel's RS-485 mode (TIOCSRS485) at every open:
+    /// for a UART whose transceiver's direction is driven from RTS (an
+    /// industrial PC's own RS-485 port); USB adapters switch in hardware and
+    /// refuse it. false: no RS-485 ioctl at all.
+    pub rs485: bool,
+    /// RS-485 mode: RTS active while sending.
+    pub rs485_rts_on_send: bool,
+    /// RS-485 mode: RTS active after sending.
+    pub rs485_rts_after_send: bool,
+    /// ms, RS-485 mode: RTS set this long before the first byte is sent.
+    pub rs485_delay_before_send_ms: u32,
+    /// ms, RS-485 mode: RTS held this long after the last byte is sent.
+    pub rs485_delay_after_send_ms: u32,
     /// real time of acquisition's frame thread.
     pub realtime: Realtime,
+}
+
+impl LinkConfig {
+    /// The RS-485 settings to apply at open, or `None` (`rs485 = false`).
+    pub fn rs485(&self) -> Option<crate::transport::Rs485> {
+        self.rs485.then_some(crate::transport::Rs485 {
+            rts_on_send: self.rs485_rts_on_send,
+            rts_after_send: self.rs485_rts_after_send,
+            delay_before_send_ms: self.rs485_delay_before_send_ms,
+            delay_after_send_ms: self.rs485_delay_after_send_ms,
+        })
+    }
 }
 
 impl Default for LinkConfig {
@@ -53,6 +78,11 @@ impl Default for LinkConfig {
             reopen_backoff_min_ms: 100,
             reopen_backoff_max_ms: 2000,
             low_latency: true,
+            rs485: false,
+            rs485_rts_on_send: true,
+            rs485_rts_after_send: false,
+            rs485_delay_before_send_ms: 0,
+            rs485_delay_after_send_ms: 0,
             realtime: Realtime::default(),
         }
     }

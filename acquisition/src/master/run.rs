@@ -65,6 +65,21 @@ impl Sink for Outlets {
 
 fn open_port(cfg: &AcqConfig) -> Result<SerialTransport, PortOpenError> {
     let port = SerialTransport::open(&cfg.port, cfg.link.baud)?;
+    // the kernel's RS-485 mode only when asked for: rs485 = false touches nothing
+    if let Some(want) = cfg.link.rs485() {
+        port.set_rs485(&want).map_err(|e| PortOpenError {
+            path: cfg.port.clone(),
+            reason: format!(
+                "[link] rs485 = true, but its driver refuses the kernel's RS-485 mode ({e}); a USB adapter switches the transceiver itself: set rs485 = false"
+            ),
+        })?;
+        say_once(&RS485_SAID, 1, || {
+            tracing::info!(port = %cfg.port, rts_on_send = want.rts_on_send,
+                rts_after_send = want.rts_after_send,
+                delay_before_send_ms = want.delay_before_send_ms,
+                delay_after_send_ms = want.delay_after_send_ms, "RS-485 mode on (TIOCSRS485)");
+        });
+    }
     if cfg.link.low_latency
         && let Err(e) = port.set_low_latency()
     {
@@ -76,7 +91,29 @@ fn open_port(cfg: &AcqConfig) -> Result<SerialTransport, PortOpenError> {
                 "ASYNC_LOW_LATENCY refused: a USB adapter may hold received bytes up to 16 ms");
         }
     }
+    // what the adapter's own timer says, after asking for low latency
+    if let Some(ms) = crate::transport::latency_timer_ms(&cfg.port) {
+        say_once(&TIMER_SAID, u64::from(ms) + 1, || {
+            if ms > 1 {
+                tracing::warn!(port = %cfg.port, latency_timer_ms = ms,
+                    "the adapter's latency timer holds received bytes up to {ms} ms; install the package's udev rule (/lib/udev/rules.d/99-fdi-rs485.rules) and re-plug it, or write 1 to its latency_timer in sysfs");
+            } else {
+                tracing::info!(port = %cfg.port, latency_timer_ms = ms, "the adapter's latency timer");
+            }
+        });
+    }
     Ok(port)
+}
+
+/// What the last open said (0: nothing yet), so that a reopen says it again
+/// only when it changed.
+static RS485_SAID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static TIMER_SAID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+fn say_once(said: &std::sync::atomic::AtomicU64, what: u64, say: impl FnOnce()) {
+    if said.swap(what, std::sync::atomic::Ordering::Relaxed) != what {
+        say();
+    }
 }
 
 impl Outlets {

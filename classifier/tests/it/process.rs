@@ -152,8 +152,8 @@ fn diagnoses_every_estimate_logs_it_and_stops_on_sigterm() {
         assert_eq!(row[col("why")], want_why, "row {k}");
     }
     assert_eq!(
-        header[header.len() - 5..].join(","),
-        "delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why"
+        header[header.len() - 6..].join(","),
+        "delta_r_ohm,delta_r_sd,delta_i_a,delta_i_sd,why,time"
     );
 }
 
@@ -188,7 +188,7 @@ fn plain_lines_on_stdout_and_torn_log_repaired() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("diagnosis.csv");
     let header = classifier::diagnosis_log::header(5);
-    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1,ok,2.06000,0.61000,33.40000,2.181900,0.002000,,,,0,0.010,0.102000,0.003000,0.000500,0.010000,";
+    let old_row = "7,0.000,2.181900,0.02960000,0,1.000000,0.000000,0.000000,0.000000,0.000000,6000.0,0,0,0.0000,1,ok,2.06000,0.61000,33.40000,2.181900,0.002000,,,,0,0.010,0.102000,0.003000,0.000500,0.010000,,";
     std::fs::write(&log, format!("{header}\n{old_row}\n8,0.020,2.18")).unwrap();
     let node = shared::ipc::node("cls-test").unwrap();
     let estimates =
