@@ -811,7 +811,17 @@ fn check_dir(out: &mut Report, what: &str, dir: &Path, account: &Account, system
     let free = nix::sys::statvfs::statvfs(&existing)
         .map(|s| s.blocks_available() * s.fragment_size())
         .unwrap_or(0);
-    out.ok(format!("{what} {shown}: writable by {} ({} MiB free)", account.name, free >> 20));
+    if existing != dir {
+        // say what is true: it is not there yet, and where it will be made
+        out.note(format!(
+            "{what} {shown}: does not exist yet; will be created in {}, writable by {} ({} MiB free)",
+            existing.display(),
+            account.name,
+            free >> 20
+        ));
+    } else {
+        out.ok(format!("{what} {shown}: writable by {} ({} MiB free)", account.name, free >> 20));
+    }
 }
 
 fn check_shm(out: &mut Report, account: &Account) {
